@@ -35,8 +35,10 @@ one phase of that chatter only, and the KPI then depends on which phase,
 which one different switching decision reverses. Measured on
 controllers.toml, ADD with the controller at 0.5 ms, 10 s: recorded every
 1 ms the RMS body acceleration differs from the reference by -3.1 %,
-recorded every 0.5 ms by +0.01 % (docs/convergence.md). Next to the KPIs each row carries the relative RMS
-difference of the time histories (``signal_errors``: RMS(master - reference)
+recorded every 0.5 ms by +0.01 % (docs/convergence.md).
+
+Next to the KPIs each row carries the relative RMS difference of the time
+histories (``signal_errors``: RMS(master - reference)
 / RMS(reference) after the warm-up) of body acceleration, suspension and
 tyre deflection: they show the order of convergence where the KPIs, which
 are averages, hide it.
@@ -254,9 +256,9 @@ def converge(scenario_path, steps=DEFAULT_STEPS, couplings=("jacobi", "gauss-sei
              progress=None) -> ConvergenceTable:
     """Relative KPI error of the master vs the monolithic reference, per case, step and coupling.
 
-    scenario_path: scenario file (or dict / Scenario) with the quarter-car loop.
+    scenario_path: scenario file (or its parsed dict) with the quarter-car loop.
     steps: communication steps (s); each must divide the stop time.
-    couplings: "jacobi" and/or "gauss-seidel".
+    couplings: any of the master's couplings (scenario.COUPLINGS), e.g. "jacobi", "gauss-seidel".
     stop_time: s, overrides the scenario's (None: keep it).
     controller_period: s; None: the Controller keeps the scenario's step multiple,
         so its period is step*multiple; else the multiple is controller_period/step,
@@ -286,7 +288,7 @@ def converge(scenario_path, steps=DEFAULT_STEPS, couplings=("jacobi", "gauss-sei
     scenario = load_scenario(scenario_path, base)
     exp = scenario.experiment
 
-    # Every setting is validated (and its FMUs loaded) before the first run.
+    # Every setting is validated before the first run (FMU-level checks happen in run(), per setting).
     plans = []
     for step in steps:
         # the loader's own checks first (step > 0 and dividing the stop time), with its messages
