@@ -92,3 +92,34 @@ def test_road_first_order_hold_follows_the_road_velocity():
 def test_negative_mass_is_refused_with_its_name():
     with pytest.raises(ValueError, match="'ms'"):
         QuarterCarParameters.from_dict({"ms": -1.0, "mu": 50.7, "ks": 6e4, "kt": 1.81e5})
+
+
+def _step_by_composition(car, h, zr, zr_dot, force, gradient):
+    """The Vehicle's step written as rk4_step over derivative (the form before the scalar RK4)."""
+    from mrcosim.physics.vehicle import derivative, rk4_step
+    import math
+    n = max(1, math.ceil(h / car.max_internal_step - 1e-9))
+    sub = h / n
+    zd0 = car.x[1] - car.x[3]
+    x = car.x
+    for i in range(n):
+        def f(t_local, y, t_offset=i * sub):
+            return derivative(y, car.p, zr + zr_dot * (t_offset + t_local),
+                              force + gradient * ((y[1] - y[3]) - zd0))
+        x = rk4_step(x, sub, f)
+    return x
+
+
+@pytest.mark.parametrize("h, max_step", [(1e-3, 1e-4), (2.5e-4, 1e-4), (1e-3, 1.0), (3e-3, 7e-4)],
+                         ids=["10-substeps", "3-substeps", "1-substep", "5-uneven-substeps"])
+def test_scalar_rk4_gives_the_same_bits_as_rk4_step_over_derivative(h, max_step):
+    rng = np.random.default_rng(7)
+    car = QuarterCar(P, max_internal_step=max_step)
+    twin = QuarterCar(P, max_internal_step=max_step)
+    car.x = twin.x = list(rng.normal(0.0, [0.02, 0.3, 0.01, 0.5]))
+    for _ in range(200):
+        zr, zr_dot, force, gradient = rng.normal(0.0, [0.01, 0.2, 800.0, 3000.0])
+        want = _step_by_composition(twin, h, zr, zr_dot, force, gradient)
+        twin.x = want
+        car.step(h, zr, zr_dot, force, gradient)
+        assert np.array_equal(np.array(car.x).view(np.int64), np.array(want).view(np.int64))   # the bits

@@ -11,8 +11,16 @@ Call-order guarantees this class adds on top of pythonfmu:
   makes it fail with a log message naming it (a refusal, below);
 - a NaN or infinite input makes doStep fail (return False) with a message
   naming the variable and the communication point; nothing is propagated;
-- direct-feedthrough outputs are recomputed when an input changes, so a
-  master reading them after setting inputs sees consistent values.
+- outputs are computed lazily, once per change: doStep and a set input
+  whose value changes mark them stale, and the first get of a stale output
+  computes them all (``compute_outputs``) for the current state and inputs.
+  A master that steps, sets inputs and then reads computes them once, not
+  once after the step and again after the inputs; an FMU nobody reads
+  computes nothing. Same values as computing them eagerly: compute_outputs
+  is a function of state and inputs;
+- an output that the computation makes NaN or infinite is never published:
+  the get fails (fmi2Error behind the guard) with a message naming the
+  output and the time, and the outputs keep their last finite values.
 
 Statuses. pythonfmu 0.7.0 maps every Python exception to fmi2Fatal and a
 False from do_step to fmi2Discard, and never passes the fmuGUID of
@@ -80,6 +88,11 @@ class FmuRefusal(Exception):
     """
 
 
+def _same(a, b) -> bool:
+    """a and b are the same float, bit for bit (-0.0 is not 0.0; NaN is never the same)."""
+    return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
+
+
 class SpecSlave(Fmi2Slave):
     spec: ComponentSpec  # set by each FMU's slave class
 
@@ -133,9 +146,9 @@ class SpecSlave(Fmi2Slave):
         def set_(value):
             if is_parameter and self._initialized:
                 raise self._refusal(f"parameter '{name}' is fixed and cannot be changed after initialization")
-            self.values[name] = value
-            if is_input:
+            if is_input and not _same(value, self.values[name]):
                 self._outputs_stale = True
+            self.values[name] = value
         return set_
 
     def _refresh_outputs(self):
@@ -146,7 +159,12 @@ class SpecSlave(Fmi2Slave):
             self.log(f"{self.spec.name} '{self.instance_name}': input '{bad[0]}' is {inputs[bad[0]]!r} "
                      f"at t = {self._time:.9g} s; outputs not updated", Fmi2Status.error)
             return
-        self.values.update(self.compute_outputs(inputs))
+        outputs = self.compute_outputs(inputs)
+        for name in self._output_names:
+            value = outputs[name]
+            if not math.isfinite(value):
+                raise self._refusal(f"output '{name}' became {value!r} at t = {self._time:.9g} s")
+        self.values.update(outputs)
         self._outputs_stale = False
 
     def _input_values(self) -> dict:
@@ -249,11 +267,7 @@ class SpecSlave(Fmi2Slave):
         except (ValueError, ArithmeticError) as exc:
             return self._fail(f"step from t = {current_time:.9g} s failed: {exc}")
         self._time = current_time + step_size
-        self._refresh_outputs()
-        for name in self._output_names:
-            value = self.values[name]
-            if not math.isfinite(value):
-                return self._fail(f"output '{name}' became {value!r} at t = {self._time:.9g} s")
+        self._outputs_stale = True   # computed when first read (module doc)
         return True
 
     def terminate(self):

@@ -75,10 +75,11 @@ from __future__ import annotations
 
 import difflib
 import math
-from ctypes import byref
+from ctypes import byref, c_double, c_uint
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
@@ -87,6 +88,7 @@ from fmpy.fmi2 import calloc, free
 
 from .ssp import SystemStructure
 
+_isfinite = math.isfinite
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 COUPLINGS = ("gauss-seidel", "jacobi", "jacobi-transfer", "sequential-transfer")
 
@@ -130,6 +132,7 @@ class Slave:
     unzipdir: str | None = None
     links: list = field(default_factory=list)
     messages: list = field(default_factory=list)
+    depends: dict = field(default_factory=dict)   # output vr -> vrs of the inputs it depends on directly
     logged: int = 0     # messages received so far (``messages`` keeps the last 50)
 
     def load(self):
@@ -351,6 +354,11 @@ class CoSimulation:
             raise ConfigurationError(f"parameters given for unknown component(s) {unknown}; "
                                      f"components: {sorted(self.slaves)}")
         self._resolve_connections()
+        for slave in self.slaves.values():
+            feed = _feedthrough(slave)
+            inputs = {v.valueReference for v in slave.md.modelVariables if v.causality == "input"}
+            slave.depends = {v.valueReference: ({slave.vr[i] for i in feed[v.name]} if v.name in feed else inputs)
+                             for v in slave.md.modelVariables if v.causality == "output"}
         self.order, self.loop_breaks = self._derive_order()
         # Gauss-Seidel steps FMUs without inputs (time-driven sources such as the road) last: they gain
         # nothing from stepping first, and their consumers need their values at the START of the step
@@ -359,6 +367,9 @@ class CoSimulation:
                         [n for n in self.order if not self.slaves[n].links]
         self.time = self.start_time
         self.steps_done = 0
+        self._schedule: Schedule | None = None
+        self._bound = None
+        self._propagated_at = -1
 
     # ---------------------------------------------------------- structure
     def _resolve_connections(self):
@@ -456,7 +467,8 @@ class CoSimulation:
     # ---------------------------------------------------------- run
     def initialize(self):
         """Instantiate, set values and enter initialization mode for every FMU; the transfer couplings
-        then exchange values in initialization mode as their tools do; exit initialization mode."""
+        then exchange values in initialization mode as their tools do; exit initialization mode; bind
+        the plan to the instances."""
         if self.coupling == "sequential-transfer" and any(s.step_multiple != 1 for s in self.slaves.values()):
             raise ConfigurationError("coupling 'sequential-transfer' is single-rate: step multiples must be 1")
         try:
@@ -473,68 +485,67 @@ class CoSimulation:
             for name in self.order:
                 slave = self.slaves[name]
                 slave.call("exitInitializationMode", self.start_time, slave.fmu.exitInitializationMode)
+            self._bound = [_bind(phase, self) for phase in self.schedule().phases]
+            self._propagated_at = -1
         except Exception:
             self.terminate()
             raise
 
-    def _set_inputs(self, slave: Slave, only: str | None = None):
-        """Set slave's inputs from its sources; only="state": those fed by outputs without
-        direct feedthrough, only="delayed": those at a loop break."""
-        for link in slave.links:
-            src = link.source
-            if only == "delayed" and not link.delayed:
-                continue
-            pick = range(len(link.outputs)) if only != "state" else [j for j, s in enumerate(link.state) if s]
-            if not pick:
-                continue
-            source_vrs = [link.source_vrs[j] for j in pick] if only == "state" else link.source_vrs
-            dest_vrs = [link.dest_vrs[j] for j in pick] if only == "state" else link.dest_vrs
-            values = src.call("getReal", self.time, lambda: src.fmu.getReal(source_vrs))
-            values = [v * link.factors[j] + link.offsets[j] for v, j in zip(values, pick)]
-            for vr, value in zip(dest_vrs, values):
-                if not math.isfinite(value):
-                    name = next(n for n, r in slave.vr.items() if r == vr)
-                    raise CoSimulationError(f"non-finite value {value!r} for input {slave.name}.{name} from "
-                                            f"{src.name} at t = {self.time:.9g} s", slave.name, self.time)
-            slave.call("setReal", self.time, lambda: slave.fmu.setReal(dest_vrs, values))
+    def schedule(self) -> "Schedule":
+        """The FMI calls of every macro step, planned once (module docstring, "The plan")."""
+        if self._schedule is None:
+            self._schedule = _plan(self)
+        return self._schedule
+
+    def plan(self) -> str:
+        """The plan as text: every call of a macro step in order, with its value references."""
+        return self.schedule().describe(self)
 
     def propagate(self):
         """Make the inputs of the FMUs due at t_k consistent at t_k (module docstring, 3a)."""
-        if self.coupling in ("jacobi-transfer", "sequential-transfer"):
-            return   # these couplings transfer inside step() (module docstring)
-        due = [self.slaves[n] for n in self.order if self._due(self.slaves[n])]
-        breaks = {link.source.name for s in due for link in s.links if link.delayed}
-        for slave in due:
-            if slave.name in breaks:
-                self._set_inputs(slave, "state")
-        for slave in due:
-            self._set_inputs(slave)
-        for slave in due:
-            if any(link.delayed for link in slave.links):
-                self._set_inputs(slave, "delayed")
+        if self._propagated_at == self.steps_done:
+            return
+        self._propagated_at = self.steps_done
+        self._execute(self._bound[self.steps_done % len(self._bound)][0])
+
+    def step(self):
+        """Step every FMU due at t_k to t_k + h (module docstring, 3c); propagates first if nobody did."""
+        if self._propagated_at != self.steps_done:
+            self.propagate()
+        phase = self._bound[self.steps_done % len(self._bound)]
+        self._execute(phase[1])
+        self.steps_done += 1
+        self.time = self._clock(self.steps_done)
+        if phase[2]:
+            self._execute(phase[2])
+
+    def _execute(self, calls):
+        """Run planned calls; a status above warning (discard, error, fatal, pending) stops the run."""
+        t = self.time
+        for code, fn, component, vrs, n, values, fills, slave, call in calls:
+            mark = slave.logged
+            if code == _GET:
+                status = fn(component, vrs, n, values)
+            elif code == _SET:
+                for j, source, i, factor, offset in fills:
+                    value = source[i] if factor is None else source[i] * factor + offset
+                    if not _isfinite(value):
+                        raise self._non_finite(call, j, value)
+                    values[j] = value
+                status = fn(component, vrs, n, values)
+            else:
+                dt = values if values is not None else self._clock(self.steps_done + n) - t
+                status = fn(component, t, dt, 1)
+            if status > 1:
+                raise _failure(slave, call.kind, status, self.time, mark)
+
+    def _non_finite(self, call: "Call", j: int, value: float) -> CoSimulationError:
+        _, name, slot, _ = call.inputs[j]
+        return CoSimulationError(f"non-finite value {value!r} for input {call.slave.name}.{name} from "
+                                 f"{slot.slave.name} at t = {self.time:.9g} s", call.slave.name, self.time)
 
     def _due(self, slave: Slave) -> bool:
         return self.steps_done % slave.step_multiple == 0
-
-    def step(self):
-        t, h = self.time, self.step_size
-        if self.coupling == "jacobi-transfer":
-            self._transfer_snapshot()
-        for name in (self.gs_order if self.coupling == "gauss-seidel" else self.order):
-            slave = self.slaves[name]
-            if not self._due(slave):
-                continue
-            if self.coupling == "gauss-seidel" and slave.step_multiple == 1:
-                # A multi-rate FMU takes its inputs once per communication point, in propagate(),
-                # so that its outputs hold between its communication points.
-                self._set_inputs(slave)
-            dt = h * slave.step_multiple if self.coupling != "jacobi-transfer" else \
-                self._clock(self.steps_done + slave.step_multiple) - t
-            slave.call("doStep", t, lambda: slave.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=dt))
-        self.steps_done += 1
-        self.time = self._clock(self.steps_done)
-        if self.coupling == "sequential-transfer":
-            self._transfer_sequential()
 
     # ---------------------------------------------------------- transfer couplings (module docstring)
     def _clock(self, k: int) -> float:
@@ -551,14 +562,11 @@ class CoSimulation:
         return value
 
     def _transfer_snapshot(self, initializing: bool = False):
-        """libcosim: read every transferred output first, then set every input."""
+        """libcosim in initialization mode: read every transferred output first, then set every input."""
         pending = []
         for slave in self.slaves.values():
             for link in slave.links:
                 src = link.source
-                period = math.lcm(src.step_multiple, slave.step_multiple)
-                if not initializing and self.steps_done % period:
-                    continue
                 values = src.call("getReal", self.time, lambda: src.fmu.getReal(link.source_vrs))
                 pending.append((slave, link, [v * f + o for v, f, o in zip(values, link.factors, link.offsets)]))
         for slave, link, values in pending:
@@ -566,7 +574,7 @@ class CoSimulation:
             slave.call("setReal", self.time, lambda: slave.fmu.setReal(link.dest_vrs, values))
 
     def _transfer_sequential(self):
-        """fmpy container: connection by connection in SSD order, get then set."""
+        """fmpy container in initialization mode: connection by connection in SSD order, get then set."""
         for conn in self.system.connections:
             src, dst = self.slaves[conn.start_element], self.slaves[conn.end_element]
             svr, dvr = [src.vr[conn.start_connector]], [dst.vr[conn.end_connector]]
@@ -582,19 +590,297 @@ class CoSimulation:
         return slave.call("getReal", self.time, lambda: slave.fmu.getReal(vrs))
 
     def terminate(self):
+        self._bound = None
         for slave in self.slaves.values():
             slave.free()
 
 
+def _failure(slave: Slave, what: str, status: int, time: float, mark: int) -> CoSimulationError:
+    name = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+    return CoSimulationError(f"FMU '{slave.name}' {what} at t = {time:.9g} s returned {name}: "
+                             f"{slave.messages_since(mark)}", slave.name, time)
+
+
+# ---------------------------------------------------------------- the plan (module docstring, "The plan")
+
+_GET, _SET, _STEP = 0, 1, 2
+
+
+@dataclass(eq=False)
+class Slot:
+    """One output value read by a getReal: the value every input fed from it is set to."""
+    slave: Slave
+    vr: int
+    name: str
+
+
+@dataclass(eq=False)
+class Call:
+    """One planned FMI call of a macro step."""
+    kind: str                                      # "getReal" | "setReal" | "doStep"
+    slave: Slave
+    slots: list = field(default_factory=list)      # getReal: the outputs read, in call order
+    inputs: list = field(default_factory=list)     # setReal: (vr, input name, Slot, (factor, offset) | None)
+    multiple: int = 1                              # doStep: the FMU's step multiple
+
+    def blocks(self, other: "Call") -> bool:
+        """Whether the order of self and other (a getReal and a setReal/doStep) matters."""
+        if self.slave is not other.slave:
+            return False
+        if "doStep" in (self.kind, other.kind):
+            return True
+        if self.kind == other.kind:
+            return self.kind == "setReal" and bool({i[0] for i in self.inputs} & {i[0] for i in other.inputs})
+        get, put = (self, other) if self.kind == "getReal" else (other, self)
+        written = {i[0] for i in put.inputs}
+        return any(get.slave.depends[s.vr] & written for s in get.slots)
+
+
+@dataclass
+class Schedule:
+    """Per phase (macro step index modulo the least common multiple of the step multiples) three lists
+    of calls: propagate (3a), step (3c), after the step (sequential-transfer's transfer pass)."""
+    phases: list
+
+    def counts(self) -> list[dict[str, int]]:
+        out = []
+        for phase in self.phases:
+            c = {"getReal": 0, "setReal": 0, "doStep": 0}
+            for seg in phase:
+                for call in seg:
+                    c[call.kind] += 1
+            out.append(c)
+        return out
+
+    def describe(self, cosim: "CoSimulation") -> str:
+        lines = [f"coupling {cosim.coupling}, macro step {cosim.step_size:g} s, order {' -> '.join(cosim.order)}"
+                 + (f", Gauss-Seidel order {' -> '.join(cosim.gs_order)}" if cosim.coupling == "gauss-seidel" else "")]
+        for k, (phase, counts) in enumerate(zip(self.phases, self.counts())):
+            head = "every macro step" if len(self.phases) == 1 else \
+                f"macro steps k with k mod {len(self.phases)} = {k}"
+            lines.append(f"{head}: " + ", ".join(f"{n} {kind}" for kind, n in counts.items()))
+            n = 0
+            for title, seg in zip(("propagate (t_k)", "step (t_k -> t_k+1)", "transfer (t_k+1)"), phase):
+                if not seg and title.startswith("transfer"):
+                    continue
+                lines.append(f"  {title}:")
+                if title.startswith("step"):
+                    lines.append("    (observers read here, before the step)")
+                for call in seg:
+                    n += 1
+                    lines.append(f"    {n:2d}. {_describe(call, cosim)}")
+        return "\n".join(lines)
+
+
+def _describe(call: Call, cosim: "CoSimulation") -> str:
+    name = call.slave.name
+    if call.kind == "getReal":
+        return f"getReal {name} [" + ", ".join(f"{s.vr} {s.name}" for s in call.slots) + "]"
+    if call.kind == "setReal":
+        def source(slot, tr):
+            text = f"{slot.slave.name}.{slot.name}"
+            return text if tr is None else f"{text}*{tr[0]:g}+{tr[1]:g}"
+        return f"setReal {name} [" + ", ".join(f"{vr} {n} <- {source(s, tr)}" for vr, n, s, tr in call.inputs) + "]"
+    dt = "libcosim clock" if cosim.coupling == "jacobi-transfer" else f"{call.multiple}*h"
+    return f"doStep {name} (step {dt})"
+
+
+def _link_calls(slave: Slave, only: str | None = None) -> list[Call]:
+    """The calls of the former per-link transfer (getReal of the source, setReal of the destination)."""
+    calls = []
+    for link in slave.links:
+        if only == "delayed" and not link.delayed:
+            continue
+        pick = range(len(link.outputs)) if only != "state" else [j for j, s in enumerate(link.state) if s]
+        if not pick:
+            continue
+        get = Call("getReal", link.source,
+                   [Slot(link.source, link.source_vrs[j], link.outputs[j]) for j in pick])
+        put = Call("setReal", slave, inputs=[(link.dest_vrs[j], link.inputs[j], slot,
+                                              (link.factors[j], link.offsets[j])) for j, slot in zip(pick, get.slots)])
+        calls += [get, put]
+    return calls
+
+
+def _naive(cosim: "CoSimulation", k: int) -> tuple[list, list, list]:
+    """The calls of macro step k as the coupling defines them (module docstring 3a-3c), one per link."""
+    due = lambda s: k % s.step_multiple == 0
+    slaves = cosim.slaves
+    propagate, step, after = [], [], []
+    if cosim.coupling in ("gauss-seidel", "jacobi"):
+        ordered = [slaves[n] for n in cosim.order if due(slaves[n])]
+        breaks = {link.source.name for s in ordered for link in s.links if link.delayed}
+        for slave in ordered:
+            if slave.name in breaks:
+                propagate += _link_calls(slave, "state")
+        for slave in ordered:
+            propagate += _link_calls(slave)
+        for slave in ordered:
+            if any(link.delayed for link in slave.links):
+                propagate += _link_calls(slave, "delayed")
+    if cosim.coupling == "jacobi-transfer":
+        gets, puts = [], []
+        for slave in slaves.values():
+            for link in slave.links:
+                if k % math.lcm(link.source.step_multiple, slave.step_multiple) == 0:
+                    get, put = _link_calls_all(slave, link)
+                    gets.append(get)
+                    puts.append(put)
+        step += gets + puts
+    for name in (cosim.gs_order if cosim.coupling == "gauss-seidel" else cosim.order):
+        slave = slaves[name]
+        if not due(slave):
+            continue
+        if cosim.coupling == "gauss-seidel" and slave.step_multiple == 1:
+            step += _link_calls(slave)
+        step.append(Call("doStep", slave, multiple=slave.step_multiple))
+    if cosim.coupling == "sequential-transfer":
+        for conn in cosim.system.connections:
+            src, dst = slaves[conn.start_element], slaves[conn.end_element]
+            slot = Slot(src, src.vr[conn.start_connector], conn.start_connector)
+            tr = None if conn.factor is None else (conn.factor, conn.offset or 0.0)
+            after += [Call("getReal", src, [slot]),
+                      Call("setReal", dst, inputs=[(dst.vr[conn.end_connector], conn.end_connector, slot, tr)])]
+    return propagate, step, after
+
+
+def _link_calls_all(slave: Slave, link: Link) -> tuple[Call, Call]:
+    get = Call("getReal", link.source, [Slot(link.source, vr, o) for vr, o in zip(link.source_vrs, link.outputs)])
+    put = Call("setReal", slave, inputs=[(vr, i, s, (f, o)) for vr, i, s, f, o in
+                                         zip(link.dest_vrs, link.inputs, get.slots, link.factors, link.offsets)])
+    return get, put
+
+
+def _drop_redundant(segments: tuple[list, list, list]) -> None:
+    """Remove reads of values already read and writes of values an input already holds, in place.
+
+    An output's value is known from its last getReal until its FMU steps or an input it depends on
+    (ModelStructure) is set; an input holds the value it was last set to. Only the calls of one macro
+    step are considered (nothing is assumed at the start of a step)."""
+    known: dict[tuple[int, int], Slot] = {}
+    holds: dict[tuple[int, int], tuple] = {}
+    alias: dict[int, Slot] = {}
+    for seg in segments:
+        for call in list(seg):
+            sid = id(call.slave)
+            if call.kind == "getReal":
+                keep = []
+                for slot in call.slots:
+                    seen = known.get((sid, slot.vr))
+                    if seen is not None:
+                        alias[id(slot)] = seen
+                    else:
+                        known[(sid, slot.vr)] = slot
+                        keep.append(slot)
+                call.slots = keep
+            elif call.kind == "setReal":
+                keep = []
+                for vr, name, slot, tr in call.inputs:
+                    slot = alias.get(id(slot), slot)
+                    if holds.get((sid, vr)) == (id(slot), tr):
+                        continue
+                    holds[(sid, vr)] = (id(slot), tr)
+                    keep.append((vr, name, slot, tr))
+                    for out, deps in call.slave.depends.items():
+                        if vr in deps:
+                            known.pop((sid, out), None)
+                call.inputs = keep
+            else:
+                for out in call.slave.depends:
+                    known.pop((sid, out), None)
+            if not (call.slots or call.inputs or call.kind == "doStep"):
+                seg.remove(call)
+
+
+def _merge(seg: list) -> bool:
+    """Merge a getReal into an earlier one of the same FMU, or a setReal into a later one, where no call
+    in between depends on the order (``Call.blocks``). True if anything was merged."""
+    for i, call in enumerate(seg):
+        if call.kind == "getReal":
+            for j in range(i - 1, -1, -1):
+                other = seg[j]
+                if other.kind == "getReal" and other.slave is call.slave:
+                    other.slots += call.slots
+                    del seg[i]
+                    return True
+                if other.blocks(call) or call.blocks(other):
+                    break
+        elif call.kind == "setReal":
+            for j in range(i + 1, len(seg)):
+                other = seg[j]
+                if other.kind == "setReal" and other.slave is call.slave:
+                    later = {vr for vr, *_ in other.inputs}
+                    other.inputs[:0] = [x for x in call.inputs if x[0] not in later]
+                    del seg[i]
+                    return True
+                if other.blocks(call) or call.blocks(other):
+                    break
+    return False
+
+
+def _plan(cosim: "CoSimulation") -> Schedule:
+    period = math.lcm(*(s.step_multiple for s in cosim.slaves.values()))
+    phases = []
+    for k in range(period):
+        segments = _naive(cosim, k)
+        _drop_redundant(segments)
+        for seg in segments:
+            while _merge(seg):
+                pass
+        phases.append(segments)
+    return Schedule(phases)
+
+
+def _bind(phase, cosim: "CoSimulation") -> tuple:
+    """Planned calls of one phase -> tuples for ``CoSimulation._execute``: fmpy's ctypes function
+    pointers, value-reference and value arrays allocated once (a setReal reads the value arrays of the
+    getReal calls it takes its values from)."""
+    where: dict[int, tuple] = {}
+    bound = []
+    for seg in phase:
+        out = []
+        for call in seg:
+            fmu = call.slave.fmu
+            if call.kind == "getReal":
+                n = len(call.slots)
+                values = (c_double * n)()
+                for i, slot in enumerate(call.slots):
+                    where[id(slot)] = (values, i)
+                out.append((_GET, fmu._functions["fmi2GetReal"], fmu.component,
+                            (c_uint * n)(*(s.vr for s in call.slots)), n, values, None, call.slave, call))
+            elif call.kind == "setReal":
+                n = len(call.inputs)
+                fills = tuple((j, *where[id(slot)], *((None, None) if tr is None else tr))
+                              for j, (vr, name, slot, tr) in enumerate(call.inputs))
+                out.append((_SET, fmu._functions["fmi2SetReal"], fmu.component,
+                            (c_uint * n)(*(vr for vr, *_ in call.inputs)), n, (c_double * n)(), fills,
+                            call.slave, call))
+            else:
+                dt = None if cosim.coupling == "jacobi-transfer" else cosim.step_size * call.multiple
+                out.append((_STEP, fmu._functions["fmi2DoStep"], fmu.component, None, call.multiple, dt, None,
+                            call.slave, call))
+        bound.append(tuple(out))
+    return tuple(bound)
+
+
+# ---------------------------------------------------------------- observers
+
 class Recorder:
-    """Observes chosen variables every ``every`` macro steps; never changes the run."""
+    """Observes chosen variables every ``every`` macro steps; never changes the run.
+
+    An observer of the run (libcosim's term), not part of the coupling: it reads with one getReal per
+    component into preallocated ctypes arrays and copies each sample into a preallocated float64 array,
+    ``n_samples x n_variables`` (plus the time column): 8 bytes per recorded value and sample.
+    """
 
     def __init__(self, variables: list[tuple[str, str]], every: int):
         self.variables = list(variables)
         self.every = every
-        self.time: list[float] = []
-        self.rows: list[list[float]] = []
         self._groups: list[tuple[str, list[str]]] = []
+        self._time = np.empty(0)
+        self._data = np.empty((0, len(self.variables)))
+        self.count = 0
+        self._calls: tuple = ()
 
     def bind(self, cosim: CoSimulation):
         groups: dict[str, list[str]] = {}
@@ -606,19 +892,60 @@ class Recorder:
         self._groups = list(groups.items())
         self.variables = [(c, v) for c, vs in self._groups for v in vs]
 
+    def start(self, cosim: CoSimulation, n_steps: int):
+        """After ``cosim.initialize()``: allocate room for the samples of n_steps macro steps and bind
+        the reads to the instances."""
+        capacity = n_steps // self.every + 1
+        self._time = np.empty(capacity)
+        self._data = np.empty((capacity, len(self.variables)))
+        self.count = 0
+        sample = (c_double * max(1, len(self.variables)))()
+        self._sample = np.frombuffer(sample, dtype=np.float64)[:len(self.variables)]
+        calls, offset = [], 0
+        for comp, names in self._groups:
+            slave = cosim.slaves[comp]
+            n = len(names)
+            values = (c_double * n).from_buffer(sample, 8 * offset)
+            vrs = (c_uint * n)(*(slave.vr[name] for name in names))
+            calls.append((slave.fmu._functions["fmi2GetReal"], slave.fmu.component, vrs, n, values, slave))
+            offset += n
+        self._calls = tuple(calls)
+
     def observe(self, cosim: CoSimulation):
         if cosim.steps_done % self.every:
             return
-        row = []
-        for comp, names in self._groups:
-            row += cosim.get(comp, names)
-        self.time.append(cosim.time)
-        self.rows.append(row)
+        for fn, component, vrs, n, values, slave in self._calls:
+            mark = slave.logged
+            status = fn(component, vrs, n, values)
+            if status > 1:
+                raise _failure(slave, "getReal", status, cosim.time, mark)
+        i = self.count
+        if i == len(self._time):   # more samples than start() planned for: grow by doubling
+            self._time = np.resize(self._time, 2 * i + 1)
+            self._data = np.resize(self._data, (2 * i + 1, len(self.variables)))
+        self._time[i] = cosim.time
+        self._data[i] = self._sample
+        self.count = i + 1
 
-    def columns(self) -> dict[str, list[float]]:
-        out = {"time": list(self.time)}
+    @property
+    def time(self) -> np.ndarray:
+        return self._time[:self.count]
+
+    @property
+    def rows(self) -> np.ndarray:
+        """The samples so far, one row per sample (columns as ``variables``)."""
+        return self._data[:self.count]
+
+    @property
+    def bytes_per_sample(self) -> int:
+        return self._data.itemsize * (self._data.shape[1] + 1)
+
+    def columns(self) -> dict[str, np.ndarray]:
+        """``time`` and ``Component.variable`` -> the samples so far (views, no copies)."""
+        out = {"time": self.time}
+        rows = self.rows
         for j, (comp, var) in enumerate(self.variables):
-            out[f"{comp}.{var}"] = [row[j] for row in self.rows]
+            out[f"{comp}.{var}"] = rows[:, j]
         return out
 
 
@@ -627,6 +954,7 @@ def run_loop(cosim: CoSimulation, recorder: Recorder, n_steps: int, progress=Non
     recorder.bind(cosim)
     cosim.initialize()
     try:
+        recorder.start(cosim, n_steps)
         for _ in range(n_steps):
             cosim.propagate()
             recorder.observe(cosim)

@@ -100,22 +100,43 @@ class QuarterCar:
 
     def step(self, h: float, zr: float, zr_dot: float, damper_force: float,
              force_velocity_gradient: float = 0.0) -> None:
+        """Advance by h with ceil(h/max_internal_step) RK4 sub-steps of ``derivative``.
+
+        The same arithmetic as ``rk4_step`` over ``derivative`` with the linearised force and the
+        first-order-hold road, operation for operation (so the same bits; tests/test_physics_vehicle.py
+        checks it against that composition), written out on scalars: lists and closures cost about
+        three times the arithmetic.
+        """
         n = max(1, math.ceil(h / self.max_internal_step - 1e-9))
         sub = h / n
-        zd0 = self.x[1] - self.x[3]
+        half, sixth = 0.5 * sub, sub / 6.0
         p = self.p
-        t_offset = 0.0
-
-        def f(t_local, x):
-            t = t_offset + t_local
-            force = damper_force + force_velocity_gradient * ((x[1] - x[3]) - zd0)
-            return derivative(x, p, zr + zr_dot * t, force)
-
-        x = self.x
+        ks, kt, ms, mu = p.ks, p.kt, p.ms, p.mu
+        g, f0 = force_velocity_gradient, damper_force
+        zs, vs, zu, vu = self.x
+        zd0 = vs - vu
         for i in range(n):
-            t_offset = i * sub
-            x = rk4_step(x, sub, f)
-        self.x = x
+            t0 = i * sub
+            # k1 at (t0, x)
+            fs = ks * (zs - zu) + (f0 + g * ((vs - vu) - zd0))
+            a1, b1, c1, d1 = vs, -fs / ms, vu, (fs - kt * (zu - (zr + zr_dot * t0))) / mu
+            # k2 at (t0 + h/2, x + h/2*k1)
+            s1, s2, s3, s4 = zs + half * a1, vs + half * b1, zu + half * c1, vu + half * d1
+            fs = ks * (s1 - s3) + (f0 + g * ((s2 - s4) - zd0))
+            a2, b2, c2, d2 = s2, -fs / ms, s4, (fs - kt * (s3 - (zr + zr_dot * (t0 + half)))) / mu
+            # k3 at (t0 + h/2, x + h/2*k2)
+            s1, s2, s3, s4 = zs + half * a2, vs + half * b2, zu + half * c2, vu + half * d2
+            fs = ks * (s1 - s3) + (f0 + g * ((s2 - s4) - zd0))
+            a3, b3, c3, d3 = s2, -fs / ms, s4, (fs - kt * (s3 - (zr + zr_dot * (t0 + half)))) / mu
+            # k4 at (t0 + h, x + h*k3)
+            s1, s2, s3, s4 = zs + sub * a3, vs + sub * b3, zu + sub * c3, vu + sub * d3
+            fs = ks * (s1 - s3) + (f0 + g * ((s2 - s4) - zd0))
+            a4, b4, c4, d4 = s2, -fs / ms, s4, (fs - kt * (s3 - (zr + zr_dot * (t0 + sub)))) / mu
+            zs = zs + sixth * (a1 + 2.0 * a2 + 2.0 * a3 + a4)
+            vs = vs + sixth * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+            zu = zu + sixth * (c1 + 2.0 * c2 + 2.0 * c3 + c4)
+            vu = vu + sixth * (d1 + 2.0 * d2 + 2.0 * d3 + d4)
+        self.x = [zs, vs, zu, vu]
 
     def outputs(self, zr: float, damper_force: float) -> dict[str, float]:
         zs, vs, zu, vu = self.x
