@@ -1,128 +1,291 @@
-"""Benchmark: the paper scenario through the FMU master vs the monolithic reference, in one process.
+"""Benchmark: the paper scenario through every engine, side by side in ONE process.
 
-    PYTHONPATH=src python tools/bench.py [--quick] [--stop-time S] [--seed N] [--out FILE.json]
+    PYTHONPATH=src python tools/bench.py [--quick] [--stop-time S] [--seed N] [--json FILE.json]
 
 For each case of scenarios/paper-table4.toml (passive, fuzzy, improved
-fuzzy), one road seed (default: the scenario's first), it runs
+fuzzy) on one road seed (default: the scenario's first), at the scenario's
+step (1 ms) and coupling (Jacobi), it times these engines, one after the
+other in this process:
 
-* the co-simulation master (``mrcosim.master.run``: four FMUs on fmpy, the
-  scenario's step, coupling and step multiples), and
-* the monolithic reference (``mrcosim.reference.simulate_reference``: the
-  same physics as one ODE, Radau at rtol 1e-8, controller sampled at the
-  master's controller period),
+``baseline master``
+    the master and the Python-flavour FMUs of commit ``BASELINE`` (before
+    the lean master loop, the lazy FMU outputs and the scalar RK4): the
+    master's module is read from git (``git show``) and the FMUs are built
+    from that commit's sources (``git archive``, cached under
+    build/bench-baseline/). Skipped with a message without git history.
+``master``
+    this tree's master (``mrcosim.master.cosim``) and Python-flavour FMUs.
+``pure Python loop``
+    the closed loop written by hand in one Python function, on the same
+    physics core objects (road of the seed, tanh damper coefficients, the
+    project's controller, classical RK4 on scalars, controller sampled every
+    1 ms): ``Loop`` of tools/tune_controllers.py, 4 RK4 sub-steps per 1 ms,
+    its accuracy measured there (``validate``) and here (KPI column).
+``C loop``
+    the same loop compiled (monolithic C). Hook: a function
+    ``monolithic_c_loop(controller, seed, stop_time, period) -> dict`` in
+    tools/bench_fmus.py returning ``{"wall_time": s, "columns": {...}}``
+    (columns as the pure Python loop's); the row is skipped with a message
+    while that function does not exist.
 
-and prints wall time (s), cost per macro step (us: wall time / number of
-communication steps; the same count of steps is used for the reference so
-the two columns compare), real-time factor (simulated time / wall time) and
-the ratio master / reference, plus the largest relative KPI difference
-between the two (the accuracy bought with that time). ``--quick`` runs 2 s
-instead of the scenario's stop time (warm-up kept when it fits, else 0).
-Nothing is written unless ``--out`` names a JSON file. The numbers are
-measurements of this machine at this moment: nothing asserts on them.
+Per engine and case: wall time of the stepping loop only (FMUs
+instantiated and initialized before the clock starts, terminated after it
+stops; initialization is reported apart), microseconds per 1 ms macro step,
+the ratio to the pure Python loop and to the C loop, the largest relative
+difference of the Table 4 KPIs from the monolithic reference
+``mrcosim.reference.simulate_reference`` (Radau, rtol 1e-8), and for the
+masters the memory per recorded sample (bytes held by the recorder per
+output point, all recorded signals and time; the baseline's Python lists
+are measured with sys.getsizeof, the new recorder's preallocated arrays by
+their size). ``--quick`` runs 0.5 s (warm-up 0): the smoke test. The
+numbers are measurements of this machine at this moment: nothing asserts on
+them. ``--json`` writes everything to a file.
 """
 from __future__ import annotations
 
 import argparse
 import copy
+import importlib.util
 import json
+import subprocess
 import sys
+import tarfile
 import time
+import types
+from io import BytesIO
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "src"))
+sys.path.insert(0, str(REPO / "tools"))
+
+import numpy as np  # noqa: E402
 
 from mrcosim import metrics  # noqa: E402
 from mrcosim.master.converge import loop_config  # noqa: E402
+from mrcosim.master.cosim import CoSimulation, Recorder  # noqa: E402
 from mrcosim.master.results import TABLE_KPIS, _format  # noqa: E402
-from mrcosim.master.run import run  # noqa: E402
+from mrcosim.master.run import prepare  # noqa: E402
 from mrcosim.master.scenario import load_scenario  # noqa: E402
 from mrcosim.master.ssp import read_ssd  # noqa: E402
 from mrcosim.reference import simulate_reference  # noqa: E402
 
 SCENARIO = REPO / "scenarios" / "paper-table4.toml"
+BASELINE = "52deea5"   # the branch point of the lean master (tools/make_golden.py: GOLDEN_COMMIT)
+BASELINE_CACHE = REPO / "build" / "bench-baseline"
+QUICK_STOP_TIME = 0.5
 
 
-def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None) -> dict:
-    """Run every case once through the master and once through the reference; return the timings."""
+# ----------------------------------------------------------------- engines
+
+def _git(*args: str) -> bytes:
+    return subprocess.run(["git", "-C", str(REPO), *args], check=True, capture_output=True).stdout
+
+
+def baseline_engine(commit: str = BASELINE, cache: Path = BASELINE_CACHE):
+    """(master module, FMU folder) of ``commit``; raises RuntimeError with the reason if unavailable."""
+    try:
+        full = _git("rev-parse", "--verify", f"{commit}^{{commit}}").decode().strip()
+        source = _git("show", f"{full}:src/mrcosim/master/cosim.py").decode()
+    except (OSError, subprocess.CalledProcessError) as exc:
+        raise RuntimeError(f"no git history with commit {commit} ({exc})") from None
+    module = types.ModuleType("mrcosim_bench_baseline_cosim")
+    module.__file__ = f"{commit}:src/mrcosim/master/cosim.py"
+    sys.modules[module.__name__] = module
+    exec(compile(source.replace("from .ssp import", "from mrcosim.master.ssp import"), module.__file__, "exec"),
+         module.__dict__)
+    fmus = cache / full[:12] / "fmus"
+    if not (fmus / ".complete").is_file():
+        tree = cache / full[:12] / "tree"
+        tree.mkdir(parents=True, exist_ok=True)
+        with tarfile.open(fileobj=BytesIO(_git("archive", full, "src", "fmus", "models"))) as tar:
+            names = tar.getnames()
+            if any(n.startswith("/") or ".." in Path(n).parts for n in names):
+                raise RuntimeError(f"git archive of {commit} has unsafe entry names")
+            tar.extractall(tree, filter="data")
+        code = ("import sys; from pathlib import Path; sys.path.insert(0, sys.argv[1]); "
+                "from mrcosim.build import build_all; build_all(Path(sys.argv[2]))")
+        subprocess.run([sys.executable, "-c", code, str(tree / "src"), str(fmus)], check=True,
+                       capture_output=True)
+        (fmus / ".complete").write_text(full + "\n")
+    return module, fmus
+
+
+def _recorder_bytes_per_sample(recorder) -> float:
+    """Bytes the recorder holds per recorded sample (all signals and the time)."""
+    if hasattr(recorder, "bytes_per_sample"):
+        return float(recorder.bytes_per_sample)
+    rows, times = recorder.rows, recorder.time   # the baseline: lists of Python floats
+    held = sys.getsizeof(rows) + sys.getsizeof(times) + sum(sys.getsizeof(t) for t in times)
+    held += sum(sys.getsizeof(r) + sum(sys.getsizeof(v) for v in r) for r in rows)
+    return held / max(1, len(rows))
+
+
+def time_master(cosim, recorder, n_steps: int) -> dict:
+    """Initialize (untimed), step n_steps with the recorder observing (timed), terminate."""
+    recorder.bind(cosim)
+    start = time.perf_counter()
+    cosim.initialize()
+    init = time.perf_counter() - start
+    try:
+        if hasattr(recorder, "start"):
+            recorder.start(cosim, n_steps)
+        start = time.perf_counter()
+        for _ in range(n_steps):
+            cosim.propagate()
+            recorder.observe(cosim)
+            cosim.step()
+        cosim.propagate()
+        recorder.observe(cosim)
+        wall = time.perf_counter() - start
+    finally:
+        cosim.terminate()
+    columns = {k: np.asarray(v, dtype=float) for k, v in recorder.columns().items()}
+    return {"wall_time": wall, "init_time": init, "columns": columns,
+            "bytes_per_sample": _recorder_bytes_per_sample(recorder)}
+
+
+def _c_loop_hook():
+    path = REPO / "tools" / "bench_fmus.py"
+    if not path.is_file():
+        return None, "tools/bench_fmus.py not found"
+    spec = importlib.util.spec_from_file_location("mrcosim_bench_fmus", path)
+    module = importlib.util.module_from_spec(spec)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:   # another branch's tool: its failure only skips the row
+        return None, f"tools/bench_fmus.py does not import here ({type(exc).__name__}: {exc})"
+    fn = getattr(module, "monolithic_c_loop", None)
+    if fn is None:
+        return None, "tools/bench_fmus.py has no monolithic_c_loop() (the native branch adds it)"
+    return fn, None
+
+
+# ----------------------------------------------------------------- the bench
+
+def _kpis(columns: dict, cfg, warmup: float) -> dict:
+    """Table 4 KPIs of a run; columns named as the master records them or as the loops return them."""
+    signals = {k: np.asarray(columns.get(f"Vehicle.{k}", columns.get(k)))
+               for k in ("body_acceleration", "suspension_deflection", "tyre_deflection")}
+    kt = float(cfg.vehicle["kt"])
+    static = (float(cfg.vehicle["ms"]) + float(cfg.vehicle["mu"])) * 9.80665
+    return metrics.kpis(np.asarray(columns["time"]), signals, warmup=warmup, kt=kt, static_load=static)
+
+
+def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: bool = True,
+          log=lambda text: print(text, file=sys.stderr, flush=True)) -> dict:
     overrides = [] if stop_time is None else [f"experiment.stop_time={float(stop_time)!r}"]
-    sc = load_scenario(scenario, overrides)
-    if sc.experiment.warmup >= sc.experiment.stop_time:
+    if stop_time is not None and load_scenario(scenario).experiment.warmup >= stop_time:
         overrides.append("experiment.warmup=0.0")
+    sc = load_scenario(scenario, overrides)
     seed = seed if seed is not None else (sc.experiment.seeds[0] if sc.experiment.seeds else None)
     if seed is not None:
         overrides.append(f"experiment.seeds=[{int(seed)}]")
     sc = load_scenario(scenario, overrides)
     exp = sc.experiment
     system = read_ssd(sc.system_path)
-    fmus = {c.name: Path(c.fmu_name).stem for c in system.components}
+    fmu_names = {c.name: Path(c.fmu_name).stem for c in system.components}
     period = exp.step * exp.step_multiples.get("Controller", 1)
-    interval = max(1, round(exp.output_interval / period)) * period
+    n = exp.n_steps
+    skipped = {}
+    old = None
+    if baseline:
+        try:
+            log(f"baseline {BASELINE}: master from git, FMUs built from its sources (cached)")
+            old = baseline_engine()
+        except (RuntimeError, subprocess.CalledProcessError) as exc:
+            skipped["baseline master"] = str(exc).splitlines()[0]
+    c_loop, why = _c_loop_hook()
+    if c_loop is None:
+        skipped["C loop"] = why
+    import tune_controllers   # the pure Python loop (tools/tune_controllers.py: Loop)
+    pure_loop = tune_controllers.Loop()
     rows = []
     for case in sc.cases:
         one = copy.copy(sc)
         one.cases = [case]
-        start = time.perf_counter()
-        result = run(one, fmu_dir=fmu_dir)
-        master_wall = time.perf_counter() - start
-        r = result.runs[0]
-        cfg = loop_config(fmus, r.parameters)
+        _, plans = prepare(one, fmu_dir)
+        _, _, cosim, recorder = plans[0]
+        params = cosim.parameters
+        cfg = loop_config(fmu_names, params)
         cfg.controller_period = period
+        log(f"{case.name}: reference")
+        ref = simulate_reference(cfg, exp.stop_time, period)
+        ref_kpis = _kpis(ref, cfg, exp.warmup)
+        engines = {}
+        if old is not None:
+            module, old_fmus = old
+            paths = {c.name: old_fmus / c.fmu_name for c in system.components}
+            log(f"{case.name}: baseline master")
+            engines["baseline master"] = time_master(
+                module.CoSimulation(system, paths, params, exp.step, coupling=exp.coupling,
+                                    step_multiples=exp.step_multiples, stop_time=exp.stop_time),
+                module.Recorder(recorder.variables, exp.record_every), n)
+        log(f"{case.name}: master")
+        engines["master"] = time_master(cosim, Recorder(recorder.variables, exp.record_every), n)
+        log(f"{case.name}: pure Python loop")
+        controller = dict(params.get("Controller", {}))
         start = time.perf_counter()
-        ref = simulate_reference(cfg, exp.stop_time, interval)
-        ref_wall = time.perf_counter() - start
-        kt = float(cfg.vehicle["kt"])
-        static = (float(cfg.vehicle["ms"]) + float(cfg.vehicle["mu"])) * 9.80665
-        ref_kpis = metrics.kpis(ref["time"], ref, warmup=exp.warmup, kt=kt, static_load=static)
-        if r.complete and abs(interval - exp.output_interval) < 1e-12:
-            worst = max(abs(r.kpis[k] / ref_kpis[k] - 1.0) for k in TABLE_KPIS)
-        else:   # failed, or the grids differ: no like-for-like KPI comparison
-            worst = float("nan")
-        rows.append({"case": case.name, "seed": seed, "steps": exp.n_steps,
-                     "master_wall_time": master_wall, "reference_wall_time": ref_wall,
-                     "master_us_per_step": 1e6 * master_wall / exp.n_steps,
-                     "reference_us_per_step": 1e6 * ref_wall / exp.n_steps,
-                     "master_real_time_factor": exp.stop_time / master_wall,
-                     "reference_real_time_factor": exp.stop_time / ref_wall,
-                     "ratio_master_reference": master_wall / ref_wall,
-                     "max_kpi_relative_difference": worst})
+        columns = pure_loop.simulate(controller, seed, stop_time=exp.stop_time, period=period)
+        engines["pure Python loop"] = {"wall_time": time.perf_counter() - start, "columns": columns}
+        if c_loop is not None:
+            log(f"{case.name}: C loop")
+            engines["C loop"] = c_loop(controller, seed, exp.stop_time, period)
+        for name, res in engines.items():
+            kpis = _kpis(res["columns"], cfg, exp.warmup)
+            rows.append({"case": case.name, "engine": name, "steps": n, "wall_time": res["wall_time"],
+                         "init_time": res.get("init_time"), "us_per_step": 1e6 * res["wall_time"] / n,
+                         "bytes_per_sample": res.get("bytes_per_sample"),
+                         "n_signals": len(res["columns"]) - 1,
+                         "max_kpi_relative_difference": max(abs(kpis[k] / ref_kpis[k] - 1.0) for k in TABLE_KPIS)})
+        base = {name: engines[name]["wall_time"] for name in ("pure Python loop", "C loop") if name in engines}
+        for row in rows[-len(engines):]:
+            row["ratio_to_pure_python"] = row["wall_time"] / base["pure Python loop"]
+            row["ratio_to_c"] = row["wall_time"] / base["C loop"] if "C loop" in base else None
+            if row["engine"] == "master" and "baseline master" in engines:
+                row["speedup_vs_baseline"] = engines["baseline master"]["wall_time"] / row["wall_time"]
     return {"scenario": sc.name, "stop_time": exp.stop_time, "step": exp.step, "coupling": exp.coupling,
-            "step_multiples": exp.step_multiples, "controller_period": period, "output_interval": interval,
+            "seed": seed, "controller_period": period, "baseline_commit": BASELINE, "skipped": skipped,
             "rows": rows}
 
 
 def table(data: dict) -> str:
-    head = ["case", "steps", "master [s]", "ref [s]", "master [us/step]", "ref [us/step]",
-            "master RTF", "ref RTF", "master/ref", "max KPI diff [%]"]
-    rows = [[r["case"], str(r["steps"]), f"{r['master_wall_time']:.2f}", f"{r['reference_wall_time']:.2f}",
-             f"{r['master_us_per_step']:.0f}", f"{r['reference_us_per_step']:.0f}",
-             f"{r['master_real_time_factor']:.2f}", f"{r['reference_real_time_factor']:.2f}",
-             f"{r['ratio_master_reference']:.2f}", f"{100 * r['max_kpi_relative_difference']:.3f}"]
-            for r in data["rows"]]
-    title = (f"{data['scenario']}: {data['stop_time']:g} s, step {1e3 * data['step']:g} ms, {data['coupling']}, "
-             f"controller every {1e3 * data['controller_period']:g} ms; RTF = simulated time / wall time")
-    return title + "\n" + _format(head, rows)
+    def num(v, fmt):
+        return "-" if v is None else format(v, fmt)
+    head = ["case", "engine", "us/step", "x pure Python", "x C", "x faster than baseline", "init [s]",
+            "B/sample (signals)", "max KPI diff vs reference [%]"]
+    rows = [[r["case"], r["engine"], f"{r['us_per_step']:.1f}", f"{r['ratio_to_pure_python']:.2f}",
+             num(r["ratio_to_c"], ".1f"), num(r.get("speedup_vs_baseline"), ".2f"), num(r["init_time"], ".2f"),
+             "-" if r["bytes_per_sample"] is None else f"{r['bytes_per_sample']:.0f} ({r['n_signals']})",
+             f"{100 * r['max_kpi_relative_difference']:.3f}"] for r in data["rows"]]
+    title = (f"{data['scenario']}: {data['stop_time']:g} s, seed {data['seed']}, step {1e3 * data['step']:g} ms, "
+             f"{data['coupling']}; one process; us/step = stepping loop wall time / macro steps")
+    text = title + "\n" + _format(head, rows)
+    for name, why in data["skipped"].items():
+        text += f"\nskipped {name}: {why}"
+    return text
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--quick", action="store_true", help="2 s instead of the scenario's stop time")
+    ap.add_argument("--quick", action="store_true", help=f"{QUICK_STOP_TIME} s instead of the scenario's stop time")
     ap.add_argument("--stop-time", type=float, help="stop time in s (overrides --quick)")
     ap.add_argument("--seed", type=int, help="road seed (default: the scenario's first)")
     ap.add_argument("--scenario", default=str(SCENARIO), help="scenario file (default paper-table4.toml)")
-    ap.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
-    ap.add_argument("--out", help="write the measurements to this JSON file")
+    ap.add_argument("--fmu-dir", help="folder with this tree's FMUs (default build/fmus, built when missing)")
+    ap.add_argument("--no-baseline", action="store_true", help="leave out the baseline master")
+    ap.add_argument("--json", "--out", dest="json", help="write the measurements to this JSON file")
     args = ap.parse_args(argv)
-    stop = args.stop_time if args.stop_time is not None else (2.0 if args.quick else None)
+    stop = args.stop_time if args.stop_time is not None else (QUICK_STOP_TIME if args.quick else None)
     try:
-        data = bench(args.scenario, stop, args.seed, args.fmu_dir)
+        data = bench(args.scenario, stop, args.seed, args.fmu_dir, baseline=not args.no_baseline)
     except ValueError as exc:   # ScenarioError / ConfigurationError: one line, no traceback
         print(f"bench: error: {exc}", file=sys.stderr)
         return 2
     print(table(data))
-    if args.out:
-        Path(args.out).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
-        print(f"wrote {args.out}")
+    if args.json:
+        Path(args.json).write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
+        print(f"wrote {args.json}")
     return 0
 
 

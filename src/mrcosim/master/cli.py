@@ -18,6 +18,8 @@ def cmd_run(args) -> int:
     if args.step is not None:
         overrides.append(f"experiment.step={args.step!r}")
         overrides.append(f"experiment.output_interval={args.step!r}")
+    if args.print_plan:
+        return _print_plan(args.scenario, overrides, args.fmu_dir)
     try:
         result = run(args.scenario, overrides=overrides, fmu_dir=args.fmu_dir, progress=True)
     except (ScenarioError, ConfigurationError, SystemStructureError) as exc:
@@ -34,6 +36,25 @@ def cmd_run(args) -> int:
     for r in failed:
         print(f"error: run '{r.label}' stopped: {r.error} (results up to there are kept)", file=sys.stderr)
     return 1 if failed else 0
+
+
+def _print_plan(scenario, overrides, fmu_dir) -> int:
+    """The master's plan of the scenario's first run (mrcosim.master.cosim, "The plan"); nothing runs."""
+    from ..cli import UserError
+    from .cosim import ConfigurationError
+    from .run import prepare
+    from .scenario import ScenarioError, load_scenario
+    from .ssp import SystemStructureError
+    try:
+        _, plans = prepare(load_scenario(scenario, overrides), fmu_dir)
+    except (ScenarioError, ConfigurationError, SystemStructureError) as exc:
+        raise UserError(str(exc)) from None
+    case, seed, cosim, recorder = plans[0]
+    print(f"case '{case.name}'" + ("" if seed is None else f", seed {seed}") + f": {cosim.plan()}")
+    groups = {c for c, _ in recorder.variables}
+    print(f"observers: recorder, every {recorder.every} macro step(s) before the step: "
+          f"{len(groups)} getReal ({', '.join(sorted(groups))}), {len(recorder.variables)} values")
+    return 0
 
 
 def cmd_converge(args) -> int:
@@ -92,6 +113,8 @@ def register(sub) -> None:
                    help="override a scenario key, e.g. components.Road.parameters.seed=3 or "
                         "cases.fuzzy.components.Controller.parameters.i_max=0.25")
     p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
+    p.add_argument("--print-plan", action="store_true",
+                   help="print the FMI calls of each macro step (order, value references) and exit")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("converge", help="KPI error of the master vs the monolithic reference, per step and coupling")
     p.add_argument("scenario", help="scenario TOML file (the quarter-car loop)")

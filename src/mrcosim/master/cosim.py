@@ -70,6 +70,46 @@ so that their results can be compared value for value (``mrcosim.exchange``):
 An FMU that returns discard/error/fatal stops the run with a
 CoSimulationError naming the FMU, the call, the time and the FMU's last log
 message; whatever was recorded so far stays with the caller.
+
+The plan. The calls above are planned once per run (``CoSimulation.schedule``,
+printed by ``CoSimulation.plan()`` and ``mrcosim run --print-plan``), per
+phase: macro step index modulo the least common multiple of the step
+multiples. Each phase is written first as the coupling defines it, one
+getReal and one setReal per (source, destination) pair and per pass, then
+reduced without changing a value:
+
+- a read is dropped if its output was read before in the same macro step
+  and since then its FMU has not stepped and no input it depends on
+  (ModelStructure dependencies) was set; the inputs fed from it take the
+  earlier value;
+- a write is dropped if the input already holds that value (set from the
+  same read with the same linear transformation);
+- a getReal is merged into an earlier getReal of the same FMU, and a
+  setReal into a later setReal of the same FMU, when no call in between
+  depends on the order (a doStep of that FMU, a set of an input the read
+  outputs depend on, a read of an output the written inputs feed).
+
+Nothing is assumed across macro steps, and the observers' reads (between
+propagate and step) are not part of the plan. FMUs only change through their
+own calls, so these rules keep every value bit for bit
+(tests/test_golden.py). The planned calls go through fmpy's ctypes function
+pointers (``FMU2Slave._functions``) with value-reference and value arrays
+allocated once; each returned status is compared with fmi2Warning, no
+exception handling per call. FMI calls per macro step for the quarter car
+(models/quarter-car.ssd, single rate; tests/test_master_plan.py counts them):
+
+| coupling            | getReal | setReal | doStep | total | one call pair per link (before) |
+|---------------------|---------|---------|--------|-------|---------------------------------|
+| jacobi              | 6       | 5       | 4      | 15    | 18                              |
+| gauss-seidel        | 8       | 7       | 4      | 19    | 30                              |
+| jacobi-transfer     | 4       | 3       | 4      | 11    | 14                              |
+| sequential-transfer | 4       | 3       | 4      | 11    | 28                              |
+
+plus, per recorded sample, one getReal per component with recorded
+variables (4 with the default record list). The recorder is an observer
+(libcosim's term) outside the plan: it reads into a preallocated ctypes
+array and copies each sample into a preallocated float64 array, 8 bytes per
+recorded value and sample (``Recorder``).
 """
 from __future__ import annotations
 
@@ -818,15 +858,31 @@ def _merge(seg: list) -> bool:
     return False
 
 
+def _drop_unused(segments: tuple[list, list, list]) -> bool:
+    """Remove reads whose values no write uses (a write merged into a later one loses its values to
+    the later write's). True if anything was removed."""
+    used = {id(slot) for seg in segments for call in seg for _, _, slot, _ in call.inputs}
+    changed = False
+    for seg in segments:
+        for call in list(seg):
+            if call.kind == "getReal":
+                keep = [slot for slot in call.slots if id(slot) in used]
+                if len(keep) != len(call.slots):
+                    changed = True
+                    call.slots = keep
+                    if not keep:
+                        seg.remove(call)
+    return changed
+
+
 def _plan(cosim: "CoSimulation") -> Schedule:
     period = math.lcm(*(s.step_multiple for s in cosim.slaves.values()))
     phases = []
     for k in range(period):
         segments = _naive(cosim, k)
         _drop_redundant(segments)
-        for seg in segments:
-            while _merge(seg):
-                pass
+        while any([_merge(seg) for seg in segments]) or _drop_unused(segments):
+            pass
         phases.append(segments)
     return Schedule(phases)
 
