@@ -37,9 +37,11 @@ difference of the Table 4 KPIs from the monolithic reference
 masters the memory per recorded sample (bytes held by the recorder per
 output point, all recorded signals and time; the baseline's Python lists
 are measured with sys.getsizeof, the new recorder's preallocated arrays by
-their size). ``--quick`` runs 0.5 s (warm-up 0): the smoke test. The
-numbers are measurements of this machine at this moment: nothing asserts on
-them. ``--json`` writes everything to a file.
+their size). ``--repeat N`` keeps the fastest of N runs per engine and
+case (the others differ by the load of a shared machine). ``--quick`` runs
+0.5 s (warm-up 0): the smoke test. The numbers are measurements of this
+machine at this moment: nothing asserts on them. ``--json`` writes
+everything to a file.
 """
 from __future__ import annotations
 
@@ -65,7 +67,7 @@ from mrcosim import metrics  # noqa: E402
 from mrcosim.master.converge import loop_config  # noqa: E402
 from mrcosim.master.cosim import CoSimulation, Recorder  # noqa: E402
 from mrcosim.master.results import TABLE_KPIS, _format  # noqa: E402
-from mrcosim.master.run import prepare  # noqa: E402
+from mrcosim.master.run import fmu_paths, prepare  # noqa: E402
 from mrcosim.master.scenario import load_scenario  # noqa: E402
 from mrcosim.master.ssp import read_ssd  # noqa: E402
 from mrcosim.reference import simulate_reference  # noqa: E402
@@ -172,7 +174,7 @@ def _kpis(columns: dict, cfg, warmup: float) -> dict:
     return metrics.kpis(np.asarray(columns["time"]), signals, warmup=warmup, kt=kt, static_load=static)
 
 
-def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: bool = True,
+def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: bool = True, repeat: int = 1,
           log=lambda text: print(text, file=sys.stderr, flush=True)) -> dict:
     overrides = [] if stop_time is None else [f"experiment.stop_time={float(stop_time)!r}"]
     if stop_time is not None and load_scenario(scenario).experiment.warmup >= stop_time:
@@ -213,21 +215,33 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: 
         ref = simulate_reference(cfg, exp.stop_time, period)
         ref_kpis = _kpis(ref, cfg, exp.warmup)
         engines = {}
+        controller = dict(params.get("Controller", {}))
+
+        def best(name, run_once):
+            """The fastest of ``repeat`` runs (the others differ by the load of a shared machine only)."""
+            runs = []
+            for _ in range(repeat):
+                log(f"{case.name}: {name}")
+                runs.append(run_once())
+            engines[name] = min(runs, key=lambda r: r["wall_time"])
+
         if old is not None:
             module, old_fmus = old
             paths = {c.name: old_fmus / c.fmu_name for c in system.components}
-            log(f"{case.name}: baseline master")
-            engines["baseline master"] = time_master(
+            best("baseline master", lambda: time_master(
                 module.CoSimulation(system, paths, params, exp.step, coupling=exp.coupling,
                                     step_multiples=exp.step_multiples, stop_time=exp.stop_time),
-                module.Recorder(recorder.variables, exp.record_every), n)
-        log(f"{case.name}: master")
-        engines["master"] = time_master(cosim, Recorder(recorder.variables, exp.record_every), n)
-        log(f"{case.name}: pure Python loop")
-        controller = dict(params.get("Controller", {}))
-        start = time.perf_counter()
-        columns = pure_loop.simulate(controller, seed, stop_time=exp.stop_time, period=period)
-        engines["pure Python loop"] = {"wall_time": time.perf_counter() - start, "columns": columns}
+                module.Recorder(recorder.variables, exp.record_every), n))
+        best("master", lambda: time_master(
+            CoSimulation(system, fmu_paths(system, fmu_dir), params, exp.step, coupling=exp.coupling,
+                         step_multiples=exp.step_multiples, stop_time=exp.stop_time),
+            Recorder(recorder.variables, exp.record_every), n))
+
+        def pure():
+            start = time.perf_counter()
+            columns = pure_loop.simulate(controller, seed, stop_time=exp.stop_time, period=period)
+            return {"wall_time": time.perf_counter() - start, "columns": columns}
+        best("pure Python loop", pure)
         if c_loop is not None:
             log(f"{case.name}: C loop")
             engines["C loop"] = c_loop(controller, seed, exp.stop_time, period)
@@ -245,7 +259,8 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: 
             if row["engine"] == "master" and "baseline master" in engines:
                 row["speedup_vs_baseline"] = engines["baseline master"]["wall_time"] / row["wall_time"]
     return {"scenario": sc.name, "stop_time": exp.stop_time, "step": exp.step, "coupling": exp.coupling,
-            "seed": seed, "controller_period": period, "baseline_commit": BASELINE, "skipped": skipped,
+            "seed": seed, "controller_period": period, "baseline_commit": BASELINE, "repeat": repeat,
+            "skipped": skipped,
             "rows": rows}
 
 
@@ -273,12 +288,14 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, help="road seed (default: the scenario's first)")
     ap.add_argument("--scenario", default=str(SCENARIO), help="scenario file (default paper-table4.toml)")
     ap.add_argument("--fmu-dir", help="folder with this tree's FMUs (default build/fmus, built when missing)")
+    ap.add_argument("--repeat", type=int, default=1, help="runs per engine and case; the fastest counts")
     ap.add_argument("--no-baseline", action="store_true", help="leave out the baseline master")
     ap.add_argument("--json", "--out", dest="json", help="write the measurements to this JSON file")
     args = ap.parse_args(argv)
     stop = args.stop_time if args.stop_time is not None else (QUICK_STOP_TIME if args.quick else None)
     try:
-        data = bench(args.scenario, stop, args.seed, args.fmu_dir, baseline=not args.no_baseline)
+        data = bench(args.scenario, stop, args.seed, args.fmu_dir, baseline=not args.no_baseline,
+                     repeat=max(1, args.repeat))
     except ValueError as exc:   # ScenarioError / ConfigurationError: one line, no traceback
         print(f"bench: error: {exc}", file=sys.stderr)
         return 2

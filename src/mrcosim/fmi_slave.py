@@ -129,6 +129,7 @@ class SpecSlave(Fmi2Slave):
                           for kind in (Real, Integer, Boolean, String)}
         self._writable = {kind: frozenset(vr for vr in vrs if self.vars[vr].setter is not None)
                           for kind, vrs in self._readable.items()}
+        self._real_names = {vr: self.vars[vr].name for vr in self._readable[Real]}
 
     # ----------------------------------------------------------- accessors
     def _getter(self, name):
@@ -159,7 +160,10 @@ class SpecSlave(Fmi2Slave):
             self.log(f"{self.spec.name} '{self.instance_name}': input '{bad[0]}' is {inputs[bad[0]]!r} "
                      f"at t = {self._time:.9g} s; outputs not updated", Fmi2Status.error)
             return
-        outputs = self.compute_outputs(inputs)
+        try:
+            outputs = self.compute_outputs(inputs)
+        except ArithmeticError as exc:   # e.g. math.exp overflow on a diverged state: a refusal, not fatal
+            raise self._refusal(f"outputs at t = {self._time:.9g} s failed: {exc}") from None
         for name in self._output_names:
             value = outputs[name]
             if not math.isfinite(value):
@@ -197,7 +201,11 @@ class SpecSlave(Fmi2Slave):
     def get_real(self, vrs):
         if not self._readable[Real].issuperset(vrs):
             self._refuse_references("fmi2GetReal", vrs, Real)
-        return super().get_real(vrs)
+        # What the per-variable getters return, with the stale check once per call, not per variable.
+        if self._outputs_stale and self._initialized:
+            self._refresh_outputs()
+        values, names = self.values, self._real_names
+        return [float(values[names[vr]]) for vr in vrs]
 
     def get_integer(self, vrs):
         if not self._readable[Integer].issuperset(vrs):
