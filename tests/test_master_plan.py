@@ -170,3 +170,26 @@ def test_recorder_holds_8_bytes_per_value_and_sample(fmu_dir):
     assert recorder.bytes_per_sample == 8 * (len(DEFAULT_RECORD) + 1)
     columns = recorder.columns()
     assert all(isinstance(v, np.ndarray) and v.size == 51 for v in columns.values())
+
+
+def test_recorder_observing_without_start_records_the_same_samples(fmu_dir):
+    """A hand-written loop that never calls Recorder.start gets the same samples (room grows as needed)."""
+    variables = [tuple(r.split(".", 1)) for r in DEFAULT_RECORD]
+    planned = Recorder(variables, 2)
+    cosim_module.run_loop(make(fmu_dir, "jacobi"), planned, 30)
+    cosim = make(fmu_dir, "jacobi")
+    growing = Recorder(variables, 2)
+    growing.bind(cosim)
+    cosim.initialize()
+    try:
+        for _ in range(30):
+            cosim.propagate()
+            growing.observe(cosim)
+            cosim.step()
+        cosim.propagate()
+        growing.observe(cosim)
+    finally:
+        cosim.terminate()
+    assert growing.rows.shape == planned.rows.shape == (16, len(variables))
+    np.testing.assert_array_equal(growing.rows, planned.rows)
+    np.testing.assert_array_equal(growing.time, planned.time)

@@ -937,6 +937,7 @@ class Recorder:
         self._data = np.empty((0, len(self.variables)))
         self.count = 0
         self._calls: tuple = ()
+        self._bound_to: CoSimulation | None = None
 
     def bind(self, cosim: CoSimulation):
         groups: dict[str, list[str]] = {}
@@ -966,10 +967,13 @@ class Recorder:
             calls.append((slave.fmu._functions["fmi2GetReal"], slave.fmu.component, vrs, n, values, slave))
             offset += n
         self._calls = tuple(calls)
+        self._bound_to = cosim
 
     def observe(self, cosim: CoSimulation):
         if cosim.steps_done % self.every:
             return
+        if self._bound_to is not cosim:   # not started for this run: start with room to grow
+            self.start(cosim, 0)
         for fn, component, vrs, n, values, slave in self._calls:
             mark = slave.logged
             status = fn(component, vrs, n, values)
