@@ -39,26 +39,23 @@ def docstring_counts() -> dict[str, dict[str, int]]:
 
 
 class CallCounter:
-    """Wraps fmpy's function pointers of every instance as it is created; counts the calls by kind."""
+    """Counts, by kind, the calls the master makes through the function pointers it binds."""
 
     def __init__(self, monkeypatch):
         self.calls: list[tuple[str, str]] = []
         self.counting = False
-        original = cosim_module.Slave.instantiate
+        original = cosim_module._untyped
         counter = self
 
-        def instantiate(slave, start_time, stop_time):
-            original(slave, start_time, stop_time)
-            for name, kind in FUNCTIONS.items():
-                fn = slave.fmu._functions[name]
+        def untyped(fmu, name):
+            fn = original(fmu, name)
 
-                def counted(*args, fn=fn, kind=kind, who=slave.name):
-                    if counter.counting:
-                        counter.calls.append((kind, who))
-                    return fn(*args)
-                counted.restype, counted.argtypes, counted.argnames = fn.restype, fn.argtypes, fn.argnames
-                slave.fmu._functions[name] = counted
-        monkeypatch.setattr(cosim_module.Slave, "instantiate", instantiate)
+            def counted(*args, kind=FUNCTIONS[name], who=fmu.instanceName):
+                if counter.counting:
+                    counter.calls.append((kind, who))
+                return fn(*args)
+            return counted
+        monkeypatch.setattr(cosim_module, "_untyped", untyped)
 
     def take(self) -> Counter:
         out = Counter(kind for kind, _ in self.calls)
@@ -141,20 +138,19 @@ def test_a_failing_call_stops_the_run_with_fmu_call_and_time(fmu_dir, monkeypatc
     cosim = make(fmu_dir, "jacobi")
     recorder = Recorder([("Vehicle", "body_acceleration")], 1)
     fail_at = 5
-    original = cosim_module.Slave.instantiate
+    original = cosim_module._untyped
+    seen = [0]
 
-    def instantiate(slave, start_time, stop_time):
-        original(slave, start_time, stop_time)
-        if slave.name == "Damper":
-            fn = slave.fmu._functions["fmi2DoStep"]
-            seen = [0]
+    def untyped(fmu, name):
+        fn = original(fmu, name)
+        if fmu.instanceName != "Damper" or name != "fmi2DoStep":
+            return fn
 
-            def do_step(*args):
-                seen[0] += 1
-                return 3 if seen[0] > fail_at else fn(*args)   # fmi2Error
-            do_step.restype, do_step.argtypes, do_step.argnames = fn.restype, fn.argtypes, fn.argnames
-            slave.fmu._functions["fmi2DoStep"] = do_step
-    monkeypatch.setattr(cosim_module.Slave, "instantiate", instantiate)
+        def do_step(*args):
+            seen[0] += 1
+            return 3 if seen[0] > fail_at else fn(*args)   # fmi2Error
+        return do_step
+    monkeypatch.setattr(cosim_module, "_untyped", untyped)
     with pytest.raises(CoSimulationError, match=r"FMU 'Damper' doStep at t = 0\.005 s returned error") as exc:
         cosim_module.run_loop(cosim, recorder, 20)
     assert exc.value.component == "Damper" and exc.value.time == pytest.approx(0.005)

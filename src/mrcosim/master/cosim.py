@@ -92,10 +92,11 @@ reduced without changing a value:
 Nothing is assumed across macro steps, and the observers' reads (between
 propagate and step) are not part of the plan. FMUs only change through their
 own calls, so these rules keep every value bit for bit
-(tests/test_golden.py). The planned calls go through fmpy's ctypes function
-pointers (``FMU2Slave._functions``) with value-reference and value arrays
-allocated once; each returned status is compared with fmi2Warning, no
-exception handling per call. FMI calls per macro step for the quarter car
+(tests/test_golden.py). The planned calls go through the addresses of fmpy's
+ctypes function pointers (``FMU2Slave._functions``), called without fmpy's
+argument conversion with ctypes arguments made once (``_untyped``): value
+reference and value arrays per call, the instance, the counts; each returned
+status is compared with fmi2Warning, no exception handling per call. FMI calls per macro step for the quarter car
 (models/quarter-car.ssd, single rate; tests/test_master_plan.py counts them):
 
 | coupling            | getReal | setReal | doStep | total | one call pair per link (before) |
@@ -115,7 +116,7 @@ from __future__ import annotations
 
 import difflib
 import math
-from ctypes import byref, c_double, c_uint
+from ctypes import CFUNCTYPE, byref, c_double, c_int, c_size_t, c_uint, c_void_p, cast
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -575,7 +576,7 @@ class CoSimulation:
                 status = fn(component, vrs, n, values)
             else:
                 dt = values if values is not None else self._clock(self.steps_done + n) - t
-                status = fn(component, t, dt, 1)
+                status = fn(component, c_double(t), c_double(dt), _TRUE)
             if status > 1:
                 raise _failure(slave, call.kind, status, self.time, mark)
 
@@ -887,6 +888,20 @@ def _plan(cosim: "CoSimulation") -> Schedule:
     return Schedule(phases)
 
 
+_UNTYPED = CFUNCTYPE(c_int)   # an FMI function without argtypes: called with ready-made ctypes arguments
+_TRUE = c_int(1)              # noSetFMUStatePriorToCurrentPoint
+
+
+def _untyped(fmu: FMU2Slave, name: str):
+    """fmpy's function pointer ``name`` of ``fmu``, without fmpy's argtypes.
+
+    Every argument is then passed as the ctypes object it already is (value-reference and value
+    arrays, the instance as c_void_p, the count as c_size_t, times as c_double), so no argument is
+    converted per call: half the cost of a call on a native FMU (measured 2 us of 4 us for a
+    getReal of three values). The arguments' C types are exactly the FMI 2.0 prototypes'."""
+    return _UNTYPED(cast(fmu._functions[name], c_void_p).value)
+
+
 def _bind(phase, cosim: "CoSimulation") -> tuple:
     """Planned calls of one phase -> tuples for ``CoSimulation._execute``: fmpy's ctypes function
     pointers, value-reference and value arrays allocated once (a setReal reads the value arrays of the
@@ -902,19 +917,19 @@ def _bind(phase, cosim: "CoSimulation") -> tuple:
                 values = (c_double * n)()
                 for i, slot in enumerate(call.slots):
                     where[id(slot)] = (values, i)
-                out.append((_GET, fmu._functions["fmi2GetReal"], fmu.component,
-                            (c_uint * n)(*(s.vr for s in call.slots)), n, values, None, call.slave, call))
+                out.append((_GET, _untyped(fmu, "fmi2GetReal"), c_void_p(fmu.component),
+                            (c_uint * n)(*(s.vr for s in call.slots)), c_size_t(n), values, None, call.slave, call))
             elif call.kind == "setReal":
                 n = len(call.inputs)
                 fills = tuple((j, *where[id(slot)], *((None, None) if tr is None else tr))
                               for j, (vr, name, slot, tr) in enumerate(call.inputs))
-                out.append((_SET, fmu._functions["fmi2SetReal"], fmu.component,
-                            (c_uint * n)(*(vr for vr, *_ in call.inputs)), n, (c_double * n)(), fills,
+                out.append((_SET, _untyped(fmu, "fmi2SetReal"), c_void_p(fmu.component),
+                            (c_uint * n)(*(vr for vr, *_ in call.inputs)), c_size_t(n), (c_double * n)(), fills,
                             call.slave, call))
             else:
                 dt = None if cosim.coupling == "jacobi-transfer" else cosim.step_size * call.multiple
-                out.append((_STEP, fmu._functions["fmi2DoStep"], fmu.component, None, call.multiple, dt, None,
-                            call.slave, call))
+                out.append((_STEP, _untyped(fmu, "fmi2DoStep"), c_void_p(fmu.component), None, call.multiple, dt,
+                            None, call.slave, call))
         bound.append(tuple(out))
     return tuple(bound)
 
@@ -964,7 +979,8 @@ class Recorder:
             n = len(names)
             values = (c_double * n).from_buffer(sample, 8 * offset)
             vrs = (c_uint * n)(*(slave.vr[name] for name in names))
-            calls.append((slave.fmu._functions["fmi2GetReal"], slave.fmu.component, vrs, n, values, slave))
+            calls.append((_untyped(slave.fmu, "fmi2GetReal"), c_void_p(slave.fmu.component), vrs, c_size_t(n),
+                          values, slave))
             offset += n
         self._calls = tuple(calls)
         self._bound_to = cosim
