@@ -5,6 +5,7 @@ from pythonfmu.enums import Fmi2Status
 
 from mrcosim.fmi_slave import SpecSlave
 from mrcosim.physics.damper import make_damper
+from mrcosim.physics.limits import substeps
 from mrcosim.physics.vehicle import rk4_step
 from mrcosim.spec import DAMPER
 
@@ -36,7 +37,7 @@ class Damper(SpecSlave):
             return
         x0, v, current = inputs["suspension_deflection"], inputs["suspension_velocity"], \
             self._clamped(inputs["current"])
-        n = max(1, math.ceil(h / self.max_internal_step - 1e-9))
+        n = substeps(h, self.max_internal_step, "damper step")   # bounded: limits.MAX_SUBSTEPS_PER_STEP
         sub = h / n
         model, state = self.model, self.state
         for i in range(n):

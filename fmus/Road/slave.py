@@ -1,6 +1,6 @@
 """Road FMU: a road profile of mrcosim.physics.road under a wheel at constant speed."""
 from mrcosim.fmi_slave import SpecSlave
-from mrcosim.physics.road import make_road
+from mrcosim.physics.road import check_extent, make_road
 from mrcosim.spec import ROAD
 
 
@@ -9,6 +9,7 @@ class Road(SpecSlave):
 
     def setup(self, params):
         self.road = make_road(None, params)
+        check_extent(self.road, self._stop_time)   # refused at setup, not after minutes of grid growth
         self.t = self._time
 
     def advance(self, t, h, inputs):

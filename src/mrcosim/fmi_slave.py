@@ -100,6 +100,9 @@ class SpecSlave(Fmi2Slave):
         self._outputs_stale = True
         self._initialized = False
         self._time = 0.0
+        self._stop_time = None
+        self._started = False          # exit_initialization_mode succeeded once: start values are fixed
+        self.starts_given: set[str] = set()
         for var in self.spec.variables:
             self.values[var.name] = var.start
             self.register_variable(_TYPES[var.type](
@@ -127,7 +130,7 @@ class SpecSlave(Fmi2Slave):
 
     def _setter(self, var):
         if var.causality == "output":
-            return None
+            return self._start_setter(var.name) if var.exact_start else None
         name, is_input, is_parameter = var.name, var.causality == "input", var.causality == "parameter"
 
         def set_(value):
@@ -137,6 +140,17 @@ class SpecSlave(Fmi2Slave):
             if is_input:
                 self._outputs_stale = True
         return set_
+
+    def _start_setter(self, name):
+        """An output with initial="exact" takes a start value before initialization (FMI 2.0 allows it in
+        instantiated and initializationMode); the slave's ``setup`` starts from ``self.values`` and may
+        refuse an inconsistent set (``self.starts_given`` names the outputs set)."""
+        def set_start(value):
+            if self._initialized or self._started:
+                raise self._refusal(f"output '{name}' takes a start value only before fmi2ExitInitializationMode")
+            self.values[name] = value
+            self.starts_given.add(name)
+        return set_start
 
     def _refresh_outputs(self):
         inputs = self._input_values()
@@ -222,13 +236,17 @@ class SpecSlave(Fmi2Slave):
 
     # ----------------------------------------------------------- FMI calls
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if not math.isfinite(start_time) or (stop_time is not None and not math.isfinite(stop_time)):
+            raise self._refusal(f"fmi2SetupExperiment: start time {start_time!r} s and stop time {stop_time!r} s "
+                                f"must be finite")
         self._time = float(start_time)
+        self._stop_time = None if stop_time is None else float(stop_time)   # bounds work at setup (Road)
 
     def exit_initialization_mode(self):
         params = {v.name: self.values[v.name] for v in self.spec.by_causality("parameter")}
         try:
             self.setup(params)
-            self._initialized = True
+            self._initialized = self._started = True
             self._refresh_outputs()
         except ValueError as exc:
             self._initialized = False
@@ -242,8 +260,9 @@ class SpecSlave(Fmi2Slave):
         for name, value in inputs.items():
             if not math.isfinite(value):
                 return self._fail(f"input '{name}' is {value!r} at t = {current_time:.9g} s; step refused")
-        if not (step_size > 0.0):
-            return self._fail(f"communication step size must be > 0, got {step_size!r} at t = {current_time:.9g} s")
+        if not (step_size > 0.0 and math.isfinite(step_size) and math.isfinite(current_time)):
+            return self._fail(f"communication point {current_time!r} s and step size {step_size!r} s must be "
+                              f"finite, the step size > 0; step refused")
         try:
             self.advance(current_time, step_size, inputs)
         except (ValueError, ArithmeticError) as exc:

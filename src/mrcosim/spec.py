@@ -6,6 +6,40 @@ TOML). From a spec derive: the FMU's registered variables and value
 references (``mrcosim.fmi_slave``), its modelDescription.xml
 (``mrcosim.build``), the README ports table, and the contract tests.
 
+Plausibility bounds. An output port may declare ``plausible``: a bound on
+|value| beyond which the run cannot be physical, so a master that sees it has
+a numerically diverged coupling, not a result (``mrcosim.master.plausibility``
+checks them as an observer and stops the run with "diverged at t = ...").
+Bounds are generous on purpose: no physical run comes near them, and a
+diverged one passes them within a few oscillations (it grows without
+bound or settles at tens of g). Each is scaled by the component's parameters
+where the physics gives a scale (g0 = 9.80665 m/s2):
+
+- Vehicle body_acceleration: 10 g0. A passenger car body sees peaks of 1-2
+  g0 on a severe pothole; 10 g0 is crash level, and a quarter car without
+  bump stops says nothing trustworthy there. Measured margins: the largest
+  peak of a shipped scenario is 6.8 g0 (on-off skyhook over the 50 mm bump of
+  scenarios/bump.toml, its force jumps at every switch; the other laws stay
+  below 3 g0); the unstable runs of that bump at 10 ms jacobi-transfer reach
+  15-40 g0. A bound of 20 g0 let the diverged fuzzy run (peak 18 g0) pass.
+  A scenario that means to go beyond (a curb strike) turns the checks off
+  with ``experiment.check_plausibility = false``.
+- Vehicle suspension_deflection: 3 static suspension deflections, 3*ms*g0/ks
+  (192 mm for the Meng & Zhou car). Real wheel travel is about one static
+  sag each way (bump and rebound stops); three is far past both stops.
+- Vehicle tyre_deflection: 4 static tyre deflections, 4*(ms+mu)*g0/kt (96 mm
+  for the Meng & Zhou car). Beyond one static deflection in extension the tyre
+  has left the road (brief lift-off on a bump is physical, so not that one);
+  compressed by four the tyre (section height about 100 mm, static deflection
+  about 20-25 mm) is flat on its rim.
+- Vehicle suspension_velocity: 10 m/s. Road inputs at 200 km/h over a
+  50 mm bump give about 3 m/s; 10 m/s is a mechanical impossibility for a
+  wheel on a road.
+
+The damper force has no bound: it scales with the damper's size (a car MR
+damper gives a few kN, a seismic one 200 kN) and no parameter states that
+size; a diverged loop shows in the vehicle's bounds first.
+
 Standard library only: this module is bundled into every FMU.
 """
 from __future__ import annotations
@@ -56,6 +90,18 @@ UNITS: dict[str, dict[str, int]] = {
 }
 
 REAL, INTEGER, BOOLEAN, STRING = "Real", "Integer", "Boolean", "String"
+G0 = 9.80665   # m/s2, standard gravity (the static loads of vehicle.QuarterCarParameters)
+
+
+@dataclass(frozen=True)
+class Plausible:
+    """|value| <= bound(parameters) in every physical run (module docstring: the bounds and why).
+
+    ``bound`` takes the component's parameters (name -> value, SI; every parameter present) and returns
+    the bound in the port's unit; ``reason`` says what it is, for the divergence message.
+    """
+    bound: Callable[[dict], float]
+    reason: str
 
 
 @dataclass(frozen=True)
@@ -68,6 +114,7 @@ class Variable:
     start: object = None
     depends_on: tuple[str, ...] = ()   # outputs: inputs with direct feedthrough
     exact_start: bool = False          # outputs: value known before initialization (initial="exact")
+    plausible: "Plausible | None" = None   # outputs: bound of a physical run (module docstring)
 
     @property
     def variability(self) -> str:
@@ -116,8 +163,8 @@ def _in(name, description, unit, start=0.0):
     return Variable(name, REAL, "input", description, unit, start)
 
 
-def _out(name, description, unit, depends_on=(), exact_start=False):
-    return Variable(name, REAL, "output", description, unit, 0.0, tuple(depends_on), exact_start)
+def _out(name, description, unit, depends_on=(), exact_start=False, plausible=None):
+    return Variable(name, REAL, "output", description, unit, 0.0, tuple(depends_on), exact_start, plausible)
 
 
 # ---------------------------------------------------------------- components
@@ -160,15 +207,19 @@ VEHICLE = ComponentSpec(
         _out("body_displacement", "Sprung-mass displacement zs from static equilibrium", "m", exact_start=True),
         _out("body_velocity", "Sprung-mass velocity", "m/s", exact_start=True),
         _out("body_acceleration", "Sprung-mass acceleration (depends directly on the damper force input)",
-             "m/s2", depends_on=("damper_force",)),
+             "m/s2", depends_on=("damper_force",),
+             plausible=Plausible(lambda p: 10.0 * G0, "10 g0")),
         _out("wheel_displacement", "Unsprung-mass displacement zu from static equilibrium", "m", exact_start=True),
         _out("wheel_velocity", "Unsprung-mass velocity", "m/s", exact_start=True),
         _out("suspension_deflection", "Suspension deflection zs - zu (damper relative displacement)", "m",
-             exact_start=True),
+             exact_start=True,
+             plausible=Plausible(lambda p: 3.0 * p["ms"] * G0 / p["ks"], "3 static suspension deflections ms*g0/ks")),
         _out("suspension_velocity", "Suspension velocity zs_d - zu_d (damper relative velocity)", "m/s",
-             exact_start=True),
+             exact_start=True, plausible=Plausible(lambda p: 10.0, "10 m/s")),
         _out("tyre_deflection", "Dynamic tyre deflection zu - zr (negative = tyre compressed further)", "m",
-             depends_on=("road_height",)),
+             depends_on=("road_height",),
+             plausible=Plausible(lambda p: 4.0 * (p["ms"] + p["mu"]) * G0 / p["kt"],
+                                 "4 static tyre deflections (ms+mu)*g0/kt")),
     ),
     parameters=lambda: vehicle.PARAMETERS,
 )

@@ -46,7 +46,8 @@ def cmd_converge(args) -> int:
     def show(row):
         errs = "  ".join(f"{100 * v:+.3f}" for k, v in row.relative_error.items() if k in _TABLE_KPIS)
         print(f"  {row.label}: step {1e3 * row.step:g} ms, {row.coupling}: "
-              f"{errs if row.complete else 'failed: ' + str(row.error)} %", file=sys.stderr, flush=True)
+              f"{errs + ' %' if row.complete else ('diverged: ' if row.diverged else 'failed: ') + str(row.error)}",
+              file=sys.stderr, flush=True)
     try:
         table = converge(args.scenario, steps=args.steps or DEFAULT_STEPS, couplings=args.couplings,
                          stop_time=args.stop_time, controller_period=args.controller_period,

@@ -103,6 +103,11 @@ class ConvergenceRow:
     def label(self) -> str:
         return self.case if self.seed is None else f"{self.case}-seed{self.seed}"
 
+    @property
+    def diverged(self) -> bool:
+        """The run left a plausibility bound (master/plausibility.py): the setting is numerically unstable."""
+        return bool(self.error) and self.error.startswith("diverged at")
+
     def max_error(self, keys=TABLE_KPIS) -> float:
         """Largest |relative error| over ``keys`` (inf when the run failed)."""
         if not self.complete:
@@ -149,7 +154,7 @@ class ConvergenceTable:
         for r in self.rows:
             common = [r.label, f"{1e3 * r.step:g}", f"{1e3 * r.controller_period:g}", r.coupling]
             if not r.complete:
-                rows.append(common + ["failed"] * len(keys) + ["inf", "-"])
+                rows.append(common + ["diverged" if r.diverged else "failed"] * len(keys) + ["inf", "-"])
                 continue
             rows.append(common + [f"{100 * r.relative_error[k]:+.3f}" for k in keys]
                         + [f"{100 * r.max_error(keys):.3f}", f"{100 * r.signal_errors['body_acceleration']:.2f}"])
@@ -159,7 +164,8 @@ class ConvergenceTable:
                  text, "", "worst |error| over all runs per setting:"]
         for step, coupling, period in self.settings():
             worst = self.worst(step, coupling)
-            flag = "ok" if worst <= TOLERANCE else "over 1 %"
+            diverged = any(r.diverged for r in self.rows if (r.step, r.coupling) == (step, coupling))
+            flag = "diverged" if diverged else "ok" if worst <= TOLERANCE else "over 1 %"
             lines.append(f"  step {1e3 * step:g} ms, controller {1e3 * period:g} ms, {coupling}: "
                          f"{100 * worst:.3f} % ({flag})")
         return "\n".join(lines)
@@ -176,7 +182,7 @@ class ConvergenceTable:
                 "loop_breaks": self.loop_breaks, "warnings": self.warnings,
                 "worst": [{"step": s, "coupling": c, "controller_period": p,
                            "max_relative_error": clean(self.worst(s, c))} for s, c, p in self.settings()],
-                "rows": [{k: clean(v) for k, v in asdict(r).items()} for r in self.rows]}
+                "rows": [{**{k: clean(v) for k, v in asdict(r).items()}, "diverged": r.diverged} for r in self.rows]}
 
     def write_json(self, path: Path) -> Path:
         path = Path(path)

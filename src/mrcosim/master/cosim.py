@@ -85,6 +85,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, 
     fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi2 import calloc, free
 
+from ..physics.limits import INT32_MAX, INT32_MIN
 from .ssp import SystemStructure
 
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
@@ -270,8 +271,12 @@ def _real(value, comp, name) -> float:
 
 
 def _integer(value, comp, name) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or int(value) != value:
         raise ConfigurationError(f"component '{comp}': '{name}' is Integer, got {value!r}")
+    if not INT32_MIN <= value <= INT32_MAX:   # fmpy's ctypes conversion would wrap it silently
+        raise ConfigurationError(f"component '{comp}': '{name}' is a 32-bit FMI Integer, {value!r} is outside "
+                                 f"[{INT32_MIN}, {INT32_MAX}]")
     return int(value)
 
 

@@ -15,7 +15,9 @@ import numpy as np
 
 from .. import metrics
 from ..build import DEFAULT_OUT, all_specs, build_all
+from ..physics.limits import INT32_MAX, INT32_MIN
 from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
+from .plausibility import checked_recorder
 from .scenario import SET_MARKER, Scenario, ScenarioError, Value, load_scenario
 from .ssp import SystemStructureError, read_ssd
 
@@ -134,6 +136,9 @@ def _check_type(val: Value, var, what: str) -> None:
         ok = isinstance(value, str)
     if not ok:
         raise ConfigurationError(f"{what} is {var.type}, got {value!r}")
+    if var.type in ("Integer", "Enumeration") and not INT32_MIN <= value <= INT32_MAX:
+        raise ConfigurationError(f"{what} is an FMI Integer (32-bit): {value!r} is outside "
+                                 f"[{INT32_MIN}, {INT32_MAX}] and would wrap")
 
 
 def _vehicle_constants(cosim: CoSimulation, params: dict) -> tuple[float, float]:
@@ -180,6 +185,8 @@ def prepare(scenario: Scenario, fmu_dir=None):
                                  step_multiples=exp.step_multiples, stop_time=exp.stop_time)
             cosim.parameters = resolve_parameters(cosim, params, case.name)
             recorder = Recorder(record, exp.record_every)
+            if exp.check_plausibility:
+                recorder = checked_recorder(recorder)   # divergence detection: master/plausibility.py
             recorder.bind(cosim)
             plans.append((case, seed, cosim, recorder))
     return system, plans

@@ -17,6 +17,8 @@ component, the experiment and one or more cases::
     coupling = "jacobi"           # default (docs/convergence.md); or "gauss-seidel", "jacobi-transfer" (libcosim),
                                   # "sequential-transfer" (fmpy container)
     seeds = [1, 2, 3]             # optional: every case once per Road.seed
+    check_plausibility = true     # default: stop a run whose signals leave the bounds declared with the
+                                  # ports as diverged (mrcosim.spec, master/plausibility.py)
     [experiment.step_multiples]   # optional multi-rate: FMU -> integer multiple of step
     Controller = 1
 
@@ -31,6 +33,18 @@ component, the experiment and one or more cases::
 Parameter values are SI, in the unit the FMU declares; a value written as
 ``{ value = ..., unit = "..." }`` must name exactly that unit. Every error
 names the file and the key.
+
+Limits (checked here, before anything runs; ``mrcosim.physics.limits`` for
+the FMI ones):
+
+- integers that reach an FMU Integer (``seeds``) are 32-bit (FMI 2.0);
+  a larger one would wrap silently (seed 2**32 + 1 is seed 1);
+- a step multiple must divide the run's number of steps: otherwise the
+  FMU's last step would end past ``stop_time`` (doStep beyond the stop time
+  given to setupExperiment);
+- one run takes at most ``MAX_STEPS_PER_RUN`` macro steps, and the recorded
+  values of all runs (kept in memory until written) at most
+  ``MAX_RECORDED_BYTES`` (estimate: ``RECORDED_BYTES_PER_VALUE`` per value).
 """
 from __future__ import annotations
 
@@ -41,12 +55,14 @@ import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..physics.limits import INT32_MAX, INT32_MIN
 from ..physics.params import ParameterSetError, load_parameter_set, models_dir
 
 SCENARIO_KEYS = {"scenario", "experiment", "components", "cases", "record", "comparison"}
 COMPARISON_KEYS = {"baseline", "source", "reference"}
 HEAD_KEYS = {"name", "description", "provenance", "system"}
-EXPERIMENT_KEYS = {"stop_time", "step", "output_interval", "warmup", "coupling", "seeds", "step_multiples"}
+EXPERIMENT_KEYS = {"stop_time", "step", "output_interval", "warmup", "coupling", "seeds", "step_multiples",
+                   "check_plausibility"}
 COMPONENT_KEYS = {"parameter_set", "parameters"}
 CASE_KEYS = {"name", "description", "components"}
 COUPLINGS = ("gauss-seidel", "jacobi", "jacobi-transfer", "sequential-transfer")  # see master/cosim.py
@@ -57,6 +73,17 @@ DEFAULT_RECORD = (
     "Vehicle.suspension_velocity", "Vehicle.tyre_deflection", "Damper.damper_force", "Damper.applied_current",
     "Controller.current",
 )
+
+MAX_STEPS_PER_RUN = 20_000_000
+"""Macro steps of one run: 5000 s at 0.25 ms. At the measured 50-100 us per macro step of the four
+quarter-car FMUs (tools/bench.py) this is 17-35 min of one core; anything longer is a typo
+(``stop_time = 1e9``) rather than a study, and would run for years before failing."""
+RECORDED_BYTES_PER_VALUE = 40
+"""Memory of one recorded value until the results are written: a Python float in the recorder's row
+(24 B object + 8 B list slot) and its float64 copy in the result columns (8 B)."""
+MAX_RECORDED_BYTES = 4 * 2**30
+"""Recorded values of all runs of a scenario (the master keeps them all until it writes): 4 GiB, a
+quarter of a 16 GB laptop. Record less (``record``), less often (``output_interval``) or run fewer cases."""
 
 
 class ScenarioError(ValueError):
@@ -86,6 +113,7 @@ class Experiment:
     coupling: str
     seeds: tuple[int, ...] | None
     step_multiples: dict[str, int]
+    check_plausibility: bool = True
 
     @property
     def n_steps(self) -> int:
@@ -285,6 +313,10 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
             raise _err(origin, "experiment.seeds", f"expected a non-empty list of integers, got {seeds!r}")
         if len(set(seeds)) != len(seeds):
             raise _err(origin, "experiment.seeds", f"repeated seed in {seeds!r}")
+        for i, s in enumerate(seeds):
+            if not INT32_MIN <= s <= INT32_MAX:
+                raise _err(origin, f"experiment.seeds[{i}]", f"{s} is outside the FMI Integer range "
+                                                             f"[{INT32_MIN}, {INT32_MAX}] (32-bit)")
         seeds = tuple(seeds)
     multiples = exp.get("step_multiples", {})
     if not isinstance(multiples, dict):
@@ -292,7 +324,11 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     for comp, m in multiples.items():
         if isinstance(m, bool) or not isinstance(m, int) or m < 1:
             raise _err(origin, f"experiment.step_multiples.{comp}", f"expected an integer >= 1, got {m!r}")
-    experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples))
+    plausibility = exp.get("check_plausibility", True)
+    if not isinstance(plausibility, bool):
+        raise _err(origin, "experiment.check_plausibility", f"expected true or false, got {plausibility!r}")
+    experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples), plausibility)
+    _check_run_size(origin, experiment)
 
     common = _parameters(origin, "components", data.get("components", {}))
     raw_cases = data.get("cases")
@@ -319,8 +355,34 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     record = data.get("record", list(DEFAULT_RECORD))
     if not (isinstance(record, list) and all(isinstance(r, str) and r.count(".") >= 1 for r in record)):
         raise _err(origin, "record", "expected a list of \"Component.variable\" strings")
+    _check_recorded_size(origin, experiment, len(cases) * len(seeds or (None,)), len(record))
     return Scenario(head["name"], head["description"], str(head.get("provenance", "")), system_path,
                     experiment, cases, tuple(record), comparison, path, data)
+
+
+def _check_run_size(origin: str, exp: Experiment) -> None:
+    """The number of macro steps is bounded, and every step multiple ends exactly at the stop time."""
+    n = exp.n_steps
+    if n > MAX_STEPS_PER_RUN:
+        raise _err(origin, "experiment.stop_time",
+                   f"{exp.stop_time!r} s at a step of {exp.step!r} s is {n} macro steps, more than the bound "
+                   f"of {MAX_STEPS_PER_RUN} per run (mrcosim.master.scenario.MAX_STEPS_PER_RUN)")
+    for comp, m in exp.step_multiples.items():
+        if n % m:
+            raise _err(origin, f"experiment.step_multiples.{comp}",
+                       f"{comp} steps every {m} macro steps ({m * exp.step:g} s), which does not divide the run's "
+                       f"{n} steps (stop_time {exp.stop_time!r} s): its last step would end past the stop time")
+
+
+def _check_recorded_size(origin: str, exp: Experiment, runs: int, signals: int) -> None:
+    rows = exp.n_steps // exp.record_every + 1
+    size = rows * (signals + 1) * runs * RECORDED_BYTES_PER_VALUE
+    if size > MAX_RECORDED_BYTES:
+        raise _err(origin, "experiment.output_interval",
+                   f"{runs} run(s) x {rows} rows x {signals + 1} columns would hold about {size / 2**30:.1f} GiB "
+                   f"in memory, more than the bound of {MAX_RECORDED_BYTES / 2**30:g} GiB "
+                   f"(mrcosim.master.scenario.MAX_RECORDED_BYTES): raise experiment.output_interval, record "
+                   f"fewer signals or shorten stop_time")
 
 
 def _comparison(origin: str, table, case_names: set) -> Comparison | None:

@@ -38,9 +38,12 @@
  * input/output derivative and cancel-step functions are fmi2Error (the
  * modelDescription declares none of these capabilities); fmi2GetXXXStatus
  * is fmi2Discard ("not able to return the status") except
- * fmi2GetRealStatus(fmi2LastSuccessfulTime), which is forwarded. Setting an
- * output is refused even where FMI 2.0 would allow it (an output with
- * initial="exact" before initialization): the slave has no setter for it.
+ * fmi2GetRealStatus(fmi2LastSuccessfulTime), which is forwarded. An output
+ * with initial="exact" (the Vehicle's states) can be set where FMI 2.0
+ * allows it, in instantiated and initializationMode: its start value, from
+ * which the model starts; other outputs are refused. A non-finite start or
+ * stop time (fmi2SetupExperiment) or communication point / step size
+ * (fmi2DoStep) is fmi2Error here, before Python sees it.
  *
  * Logging: the pythonfmu instance always logs everything to this library,
  * which passes warnings, errors and fatal messages to the host's logger
@@ -58,10 +61,28 @@
  * failure is reported by fmi2Instantiate (NULL and a message). The
  * pythonfmu binary is never unloaded (its Python interpreter is finalised
  * by its own destructor at process exit).
+ *
+ * pythonfmu 0.7.0 defect worked around at load: its global
+ * std::shared_ptr<PyState> is destroyed by a C++ exit handler, and its ELF
+ * destructor (onLibraryUnload -> finalizePythonInterpreter, which assigns
+ * nullptr to that shared_ptr) runs after it, in _dl_fini: it decrements the
+ * reference count inside the freed control block (valgrind: "Invalid read of
+ * size 4 ... in finalizePythonInterpreter", a block of 128 bytes freed by
+ * __run_exit_handlers) and can release it a second time. Where glibc has put
+ * that block in a bin, the count overlaps the bin's list pointer, and the
+ * process aborts after main with "corrupted double-linked list" (seen in 4 of
+ * 7 runs of tools/bench_fmus.py). The first time this library loads a
+ * pythonfmu binary it registers finalizePythonInterpreter itself as an exit
+ * handler (__cxa_atexit with no DSO: it runs at exit only, never at a
+ * dlclose of this library, and its code is pythonfmu's, which is never
+ * unloaded). Exit handlers run in reverse order of registration, so it runs
+ * before pythonfmu's own static destructor: the PyState is released once,
+ * there, and the destructor and the late fini call then see an empty pointer.
  */
 #define _GNU_SOURCE
 #include <dlfcn.h>
 #include <limits.h>
+#include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -144,6 +165,8 @@ static struct {
 
 static char load_error[PATH_MAX + 1024];
 
+extern int __cxa_atexit(void (*func)(void *), void *arg, void *dso_handle);   /* glibc, C++ ABI */
+
 #define RESOLVE(field)                                                                       \
     do {                                                                                     \
         *(void **)(&inner.field) = dlsym(handle, "fmi2" #field);                             \
@@ -165,11 +188,19 @@ __attribute__((constructor)) static void guard_load(void) {
     char *slash = strrchr(self, '/');
     if (slash) *slash = '\0';
     snprintf(path, sizeof path, "%s/%s", self, MRCOSIM_INNER);
+    int first_load = dlopen(path, RTLD_NOW | RTLD_NOLOAD) == NULL;
     void *handle = dlopen(path, RTLD_NOW | RTLD_LOCAL);
     if (!handle) {
         const char *why = dlerror();
         snprintf(load_error, sizeof load_error, "%s", why ? why : path);
         return;
+    }
+    if (first_load) {
+        /* file comment: finalizePythonInterpreter(void) as an exit handler, before pythonfmu's static
+         * destructor. Called with one ignored argument (in a register on every ABI this is built for). */
+        void (*finalize)(void);
+        *(void **)(&finalize) = dlsym(handle, "finalizePythonInterpreter");
+        if (finalize) __cxa_atexit((void (*)(void *))(void (*)(void))finalize, NULL, NULL);
     }
     RESOLVE(Instantiate);
     RESOLVE(FreeInstance);
@@ -356,6 +387,9 @@ static fmi2Status after_inner(Guard *g, const char *fn, fmi2Status s, int next) 
 
 /* Why variable var cannot be set in state, or NULL if it can (FMI 2.0 section 4.2.4). */
 static const char *set_refusal(const mrcosim_variable *var, int state) {
+    if (var->causality == C_OUTPUT && var->initial == I_EXACT)   /* a start value (file comment) */
+        return state & (ST_INSTANTIATED | ST_INIT) ? NULL :
+               "is an output: its start value can only be set before fmi2ExitInitializationMode";
     if (var->causality == C_OUTPUT || var->causality == C_CALCULATED_PARAMETER || var->causality == C_LOCAL ||
         var->causality == C_INDEPENDENT)
         return "is computed by the FMU and cannot be set";
@@ -517,6 +551,9 @@ void fmi2FreeInstance(fmi2Component c) {
 fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime) {
     GUARD(c, "fmi2SetupExperiment", ST_INSTANTIATED);
+    if (!isfinite(startTime) || (stopTimeDefined && !isfinite(stopTime)))
+        return fail(g, "fmi2SetupExperiment", "start time %g s and stop time %g s must be finite", startTime,
+                    stopTimeDefined ? stopTime : 0.0);
     FORWARD("fmi2SetupExperiment", 0,
             inner.SetupExperiment(g->inner, toleranceDefined, tolerance, startTime, stopTimeDefined, stopTime));
 }
@@ -640,9 +677,9 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
                       fmi2Boolean noSetFMUStatePriorToCurrentPoint) {
     GUARD(c, "fmi2DoStep", ST_STEP);
-    if (!(communicationStepSize > 0.0))
-        return fail(g, "fmi2DoStep", "communication step size must be > 0, got %g at t = %.9g s",
-                    communicationStepSize, currentCommunicationPoint);
+    if (!(communicationStepSize > 0.0) || !isfinite(communicationStepSize) || !isfinite(currentCommunicationPoint))
+        return fail(g, "fmi2DoStep", "communication point %.9g s and step size %g s must be finite, the step size > 0",
+                    currentCommunicationPoint, communicationStepSize);
     FORWARD("fmi2DoStep", 0,
             inner.DoStep(g->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint));
 }

@@ -11,3 +11,19 @@ MAX_SUBSTEPS_PER_STEP = 1_000_000   # internal integration sub-steps in one doSt
 ROAD_MAX_POINTS = 20_000_000        # grid points one ISO 8608 road may generate (160 MB of doubles)
 CSV_MAX_BYTES = 64 * 2**20          # size of a road CSV file
 CSV_MAX_LINE = 4096                 # bytes in one line of a road CSV file
+
+
+def substeps(h: float, max_internal_step: float, what: str = "doStep") -> int:
+    """Number of internal sub-steps n = ceil(h / max_internal_step) for one step of h (s), at least 1.
+
+    Raises ValueError (naming the bound) when n would exceed MAX_SUBSTEPS_PER_STEP: a doStep of
+    h = 1e6 s at a 0.1 ms sub-step would otherwise run 1e10 RK4 steps (hours) instead of failing.
+    """
+    import math
+    if not (math.isfinite(h) and h > 0.0):
+        raise ValueError(f"{what}: step size must be a finite number > 0 s, got {h!r}")
+    n = max(1, math.ceil(h / max_internal_step - 1e-9))
+    if n > MAX_SUBSTEPS_PER_STEP:
+        raise ValueError(f"{what}: a step of {h!r} s needs {n} internal sub-steps of at most {max_internal_step!r} s, "
+                         f"more than MAX_SUBSTEPS_PER_STEP = {MAX_SUBSTEPS_PER_STEP}: use a smaller communication step")
+    return n

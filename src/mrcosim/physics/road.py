@@ -111,6 +111,8 @@ import random
 from array import array
 from pathlib import Path
 
+from .limits import CSV_MAX_BYTES, CSV_MAX_LINE, INT32_MAX, INT32_MIN, ROAD_MAX_POINTS
+
 __all__ = [
     "N0",
     "N00",
@@ -162,8 +164,8 @@ PARAMETERS: dict[str, tuple[object, str, str]] = {
 }
 """Road FMU parameters: key -> (default, unit, description)."""
 
-_MAX_GRID_POINTS = 50_000_000
-"""Cap on the lazily generated grid (400 MB); 1000 km at ds = 0.02 m."""
+_MAX_GRID_POINTS = ROAD_MAX_POINTS
+"""Cap on the lazily generated grid (limits.ROAD_MAX_POINTS: 160 MB; 400 km at ds = 0.02 m)."""
 
 
 # --------------------------------------------------------------------------- spectra
@@ -389,6 +391,45 @@ class SineRoad(RoadProfile):
         return self.amplitude * self._k * math.cos(self._k * _check_s(s))
 
 
+def _read_rows(path, name: str) -> list[list[str]]:
+    """The CSV rows of a road file, read within limits.CSV_MAX_BYTES and CSV_MAX_LINE.
+
+    The size is checked before reading (``csv.file = /dev/zero`` is a character device: refused, as is
+    anything but a regular file) and again while reading, so that a file that grows or a device never
+    takes more than the bound; errors name the file and the row, never the content.
+    """
+    import os
+    import stat
+    try:
+        with open(path, "rb") as fh:
+            info = os.fstat(fh.fileno())
+            if not stat.S_ISREG(info.st_mode):
+                raise ValueError(f"csv.file '{name}': not a regular file")
+            if info.st_size > CSV_MAX_BYTES:
+                raise ValueError(f"csv.file '{name}': {info.st_size} bytes, more than CSV_MAX_BYTES = {CSV_MAX_BYTES}")
+            lines, total = [], 0
+            while True:
+                raw = fh.readline(CSV_MAX_LINE + 2)   # the line, its end (\r\n) and one byte to tell
+                if not raw:
+                    break
+                total += len(raw)
+                if total > CSV_MAX_BYTES:
+                    raise ValueError(f"csv.file '{name}': more than CSV_MAX_BYTES = {CSV_MAX_BYTES} bytes")
+                if len(raw.rstrip(b"\r\n")) > CSV_MAX_LINE:
+                    raise ValueError(f"csv.file '{name}': row {len(lines) + 1}: longer than CSV_MAX_LINE = "
+                                     f"{CSV_MAX_LINE} bytes")
+                try:
+                    lines.append(raw.decode("utf-8"))
+                except UnicodeDecodeError:
+                    raise ValueError(f"csv.file '{name}': row {len(lines) + 1}: not UTF-8 text") from None
+    except OSError as exc:
+        raise ValueError(f"csv.file '{name}': cannot read: {exc.strerror or type(exc).__name__}") from None
+    try:
+        return list(csv.reader(lines))
+    except csv.Error as exc:   # the reader's message names the line, not its content
+        raise ValueError(f"csv.file '{name}': not a valid CSV file ({exc})") from None
+
+
 class CsvRoad(RoadProfile):
     """Measured profile: linear interpolation of (distance, height) samples (m).
 
@@ -421,11 +462,7 @@ class CsvRoad(RoadProfile):
     def from_file(cls, path, speed: float = 50.0 / 3.6, start_distance: float = 0.0) -> "CsvRoad":
         """Read and validate ``path``; errors name the file and the row (header = row 1)."""
         name = str(path)
-        try:
-            with open(path, newline="", encoding="utf-8") as fh:
-                rows = list(csv.reader(fh))
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:
-            raise ValueError(f"csv.file '{name}': cannot read: {exc}") from None
+        rows = _read_rows(path, name)
         numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
         if not numbered:
             raise ValueError(f"csv.file '{name}': empty file, expected a header row "
@@ -513,6 +550,9 @@ def _integer(params: dict, key: str, minimum: int | None = None) -> int:
     value = int(value)
     if minimum is not None and value < minimum:
         raise ValueError(f"road parameter '{key}' must be >= {minimum}, got {value!r}")
+    if not INT32_MIN <= value <= INT32_MAX:   # the FMU's Integer is 32-bit: the same road in every flavour
+        raise ValueError(f"road parameter '{key}' must be in [{INT32_MIN}, {INT32_MAX}] (FMI Integer), "
+                         f"got {value!r}")
     return value
 
 
@@ -523,6 +563,29 @@ def _roughness(params: dict) -> float:
         raise ValueError(f"road parameter 'roughness_class' must be one of "
                          f"{', '.join(ROUGHNESS_CLASSES)}, got {value!r}")
     return ROUGHNESS_CLASSES[key]
+
+
+def _bounded(count: int, key: str) -> int:
+    if count > ROAD_MAX_POINTS:
+        raise ValueError(f"road parameter '{key}' = {count} is more than ROAD_MAX_POINTS = {ROAD_MAX_POINTS}")
+    return count
+
+
+def check_extent(road: RoadProfile, stop_time: float | None) -> None:
+    """Refuse, before the first step, a filtered-noise road that would need more than ROAD_MAX_POINTS
+    grid points to reach ``stop_time`` (s; None: unknown, checked lazily as the grid grows).
+
+    Without this a road at 1e6 m/s, or a spatial step of 1e-9 m, generates grid points for tens of
+    seconds of doSteps before it reaches the bound.
+    """
+    if stop_time is None or not isinstance(road, Iso8608FilteredNoiseRoad):
+        return
+    reach = max(road.distance(stop_time), road.start_distance)
+    points = reach / road.spatial_step
+    if points >= _MAX_GRID_POINTS:
+        raise ValueError(f"the road up to s = {reach:.6g} m (speed {road.speed!r} m/s until t = {stop_time!r} s) needs "
+                         f"{points:.3g} grid points of iso.spatial_step = {road.spatial_step!r} m, more than "
+                         f"ROAD_MAX_POINTS = {_MAX_GRID_POINTS}")
 
 
 def make_road(profile: str | None, params: dict | None = None) -> RoadProfile:
@@ -559,7 +622,7 @@ def make_road(profile: str | None, params: dict | None = None) -> RoadProfile:
             raise ValueError(f"road parameter 'sines.n_max' ({n_max!r} cycle/m) must exceed "
                              f"'sines.n_min' ({n_min!r} cycle/m)")
         return Iso8608SinesRoad(_roughness(params), seed=_integer(params, "seed"),
-                                count=_integer(params, "sines.count", minimum=1),
+                                count=_bounded(_integer(params, "sines.count", minimum=1), "sines.count"),
                                 n_min=n_min, n_max=n_max, **common)
     if profile == "bump":
         return BumpRoad(_number(params, "bump.height"),

@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .limits import substeps
 from .params import load_parameter_set
 
 
@@ -91,16 +92,19 @@ def rk4_step(x, h: float, f) -> list[float]:
 class QuarterCar:
     """Stateful quarter car advanced over communication steps with RK4 sub-steps."""
 
-    def __init__(self, params: QuarterCarParameters, max_internal_step: float = 1e-4):
+    def __init__(self, params: QuarterCarParameters, max_internal_step: float = 1e-4, x0=None):
+        """x0: initial state [zs, vs, zu, vu] (m, m/s, m, m/s), default static equilibrium (zeros)."""
         if not (max_internal_step > 0.0 and math.isfinite(max_internal_step)):
             raise ValueError(f"vehicle parameter 'max_internal_step' must be > 0 s, got {max_internal_step!r}")
         self.p = params
         self.max_internal_step = max_internal_step
-        self.x = [0.0, 0.0, 0.0, 0.0]
+        self.x = [0.0, 0.0, 0.0, 0.0] if x0 is None else [float(v) for v in x0]
+        if len(self.x) != 4 or not all(math.isfinite(v) for v in self.x):
+            raise ValueError(f"vehicle initial state must be 4 finite numbers [zs, vs, zu, vu], got {x0!r}")
 
     def step(self, h: float, zr: float, zr_dot: float, damper_force: float,
              force_velocity_gradient: float = 0.0) -> None:
-        n = max(1, math.ceil(h / self.max_internal_step - 1e-9))
+        n = substeps(h, self.max_internal_step, "vehicle step")   # bounded: limits.MAX_SUBSTEPS_PER_STEP
         sub = h / n
         zd0 = self.x[1] - self.x[3]
         p = self.p
