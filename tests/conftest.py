@@ -1,8 +1,10 @@
 """Shared fixtures: FMUs built once per test session, the C host compiled once."""
 from __future__ import annotations
 
+import os
 import shutil
 import sysconfig
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -38,3 +40,32 @@ def libpython_env() -> dict:
     libdir = sysconfig.get_config_var("LIBDIR")
     env["LD_LIBRARY_PATH"] = libdir + (":" + env["LD_LIBRARY_PATH"] if env.get("LD_LIBRARY_PATH") else "")
     return env
+
+
+def extracted_fmu_folders(root: Path) -> list[str]:
+    """Folders directly under ``root`` that hold an extracted FMU (fmpy's extract(): modelDescription.xml)."""
+    return sorted(p.name for p in Path(root).iterdir() if p.is_dir() and (p / "modelDescription.xml").is_file())
+
+
+@pytest.fixture(scope="session", autouse=True)
+def no_extracted_fmus_left_behind():
+    """The suite leaves no extracted FMU in the temp dir (issue 11: one make test left 588 folders, 599 MB).
+
+    The session's temp dir is a private folder (also for subprocesses, through TMPDIR), so that other
+    processes on the machine do not count; at the end it must hold no extracted FMU.
+    """
+    private = Path(tempfile.mkdtemp(prefix="mrcosim-test-tmp-"))
+    saved_dir, saved_env = tempfile.tempdir, os.environ.get("TMPDIR")
+    tempfile.tempdir = str(private)
+    os.environ["TMPDIR"] = str(private)
+    try:
+        yield private
+        left = extracted_fmu_folders(private)
+        assert not left, f"{len(left)} extracted FMU folder(s) left in the temp dir: {left[:10]}"
+    finally:
+        tempfile.tempdir = saved_dir
+        if saved_env is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved_env
+        shutil.rmtree(private, ignore_errors=True)

@@ -70,6 +70,13 @@ _Py_IncRef = ctypes.PYFUNCTYPE(None, ctypes.py_object)(("Py_IncRef", ctypes.pyth
 REFUSAL_CATEGORY = "mrcosimRefusal"   # the contract with native/fmi2_guard.c (REFUSAL_CATEGORY)
 
 
+def _drop_repeated_path(folder: str) -> None:
+    """pythonfmu inserts the resources folder at sys.path[0] at every fmi2Instantiate: keep one entry."""
+    import sys
+    while sys.path.count(folder) > 1:
+        sys.path.remove(folder)
+
+
 class FmuRefusal(Exception):
     """A call the slave refuses on purpose, raised to pythonfmu only through ``SpecSlave._refusal``.
 
@@ -80,11 +87,44 @@ class FmuRefusal(Exception):
     """
 
 
-class SpecSlave(Fmi2Slave):
+class _OneClassPerModule(type(Fmi2Slave)):
+    """Metaclass of SpecSlave: pythonfmu's class lookup runs the slave module again, and gets the class.
+
+    pythonfmu 0.7.0's ``findClass`` (PySlaveInstance.cpp), run by every fmi2Instantiate, executes the
+    slave module's source once more with the module's dict as globals and a fresh dict as locals, scans
+    the classes defined there, then takes the class from the module. Three defects come with it: the
+    class defined by that run stays alive (a list of its MRO is never released), so each instantiate
+    leaks one more slave class with its methods (measured: about 8 KB per instantiate/free cycle, linear,
+    ``tests/test_resources.py``); the module's dict, a borrowed reference, is released once per call
+    (hidden today by the leaked methods, which hold it; without them it would be freed under the live
+    module); and the resources folder is inserted into sys.path again each time.
+
+    Here, a class statement run by that lookup (its frame has the module's dict as globals but other
+    locals; an import runs with one dict) returns the class the import defined instead of building a
+    new one, and takes the reference to the module's dict that ``findClass`` will drop. Each slave module
+    defines one SpecSlave class (fmus/<Name>/slave.py), so it is one reference per call. What is left
+    per instantiate is pythonfmu's: the MRO list and its repr strings, a few hundred bytes.
+    """
+
+    def __new__(mcls, name, bases, namespace, **kwargs):
+        import sys
+        caller = sys._getframe(1)
+        module = sys.modules.get(namespace.get("__module__", ""))
+        existing = getattr(module, name, None) if module is not None else None
+        if isinstance(existing, mcls) and caller.f_globals is module.__dict__ \
+                and caller.f_locals is not caller.f_globals:
+            _Py_IncRef(module.__dict__)
+            return existing
+        return super().__new__(mcls, name, bases, namespace, **kwargs)
+
+
+class SpecSlave(Fmi2Slave, metaclass=_OneClassPerModule):
     spec: ComponentSpec  # set by each FMU's slave class
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        if self.resources:
+            _drop_repeated_path(str(self.resources))
         if self.resources:
             add_search_dir(Path(self.resources) / "models")
         self.modelName = self.spec.name

@@ -75,6 +75,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import shutil
 from ctypes import byref
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -219,6 +220,11 @@ class Slave:
                 except Exception:  # already failed; freeing what can be freed is all that is left
                     pass
             self.fmu = None
+        if self.unzipdir is not None:
+            # fmpy's extract() makes one folder per instance (about 1.1 MB for ours) and never removes it;
+            # the FMU's libraries stay mapped, so on Linux the folder can go while they are loaded.
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+            self.unzipdir = None
 
 
 # fmpy's logger proxy formats messages in C and keeps ONE logger per process, so

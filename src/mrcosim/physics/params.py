@@ -46,8 +46,8 @@ SEARCH_PATH: list[Path] = []
 
 def add_search_dir(directory: str | Path) -> None:
     directory = Path(directory)
-    if directory in SEARCH_PATH:
-        SEARCH_PATH.remove(directory)
+    # folders of FMU copies the host has removed since (the master removes each after its run) go
+    SEARCH_PATH[:] = [d for d in SEARCH_PATH if d != directory and d.is_dir()]
     SEARCH_PATH.insert(0, directory)
 
 
