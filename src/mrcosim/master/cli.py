@@ -12,16 +12,23 @@ def cmd_run(args) -> int:
     from .run import run
     from .scenario import ScenarioError
     from .ssp import SystemStructureError
-    overrides = list(args.set or [])
-    if args.stop_time is not None:
-        overrides.append(f"experiment.stop_time={args.stop_time!r}")
-    if args.step is not None:
-        overrides.append(f"experiment.step={args.step!r}")
-        overrides.append(f"experiment.output_interval={args.step!r}")
+    overrides = step_overrides(args)
+    source, fmu_dir, extracted = args.scenario, args.fmu_dir, None
     try:
-        result = run(args.scenario, overrides=overrides, fmu_dir=args.fmu_dir, progress=True)
+        if str(source).lower().endswith(".ssp"):   # an archive: its system, experiment, bindings and FMUs
+            from .bindings import open_ssp
+            from .scenario import load_scenario
+            data, ssp_fmus, extracted = open_ssp(source)
+            source = load_scenario(data, overrides, origin=str(args.scenario))
+            fmu_dir = fmu_dir or ssp_fmus
+            overrides = []
+        result = run(source, overrides=overrides, fmu_dir=fmu_dir, progress=True)
     except (ScenarioError, ConfigurationError, SystemStructureError) as exc:
         raise UserError(str(exc)) from None
+    finally:
+        if extracted is not None:
+            import shutil
+            shutil.rmtree(extracted, ignore_errors=True)
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     for note in result.loop_breaks:
@@ -34,6 +41,20 @@ def cmd_run(args) -> int:
     for r in failed:
         print(f"error: run '{r.label}' stopped: {r.error} (results up to there are kept)", file=sys.stderr)
     return 1 if failed else 0
+
+
+def step_overrides(args) -> list[str]:
+    """--set, then --stop-time and --step as overrides. --step also sets the output interval to the step,
+    unless a --set gives experiment.output_interval explicitly (that one is kept)."""
+    overrides = list(args.set or [])
+    explicit_interval = any(item.split("=", 1)[0].strip() == "experiment.output_interval" for item in overrides)
+    if args.stop_time is not None:
+        overrides.append(f"experiment.stop_time={args.stop_time!r}")
+    if args.step is not None:
+        overrides.append(f"experiment.step={args.step!r}")
+        if not explicit_interval:
+            overrides.append(f"experiment.output_interval={args.step!r}")
+    return overrides
 
 
 def cmd_converge(args) -> int:
@@ -85,10 +106,12 @@ def cmd_ssd(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("run", help="run a scenario through the co-simulation master")
-    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("scenario", help="scenario TOML file, or an SSP archive (.ssp: its system, DefaultExperiment, "
+                                    "parameter bindings and FMUs)")
     p.add_argument("--out", help="output folder (default out/<scenario name>)")
     p.add_argument("--stop-time", type=float, help="override experiment.stop_time (s)")
-    p.add_argument("--step", type=float, help="override experiment.step and output_interval (s)")
+    p.add_argument("--step", type=float, help="override experiment.step (s), and output_interval unless "
+                                              "--set experiment.output_interval=... is given")
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key, e.g. components.Road.parameters.seed=3 or "
                         "cases.fuzzy.components.Controller.parameters.i_max=0.25")

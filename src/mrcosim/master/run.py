@@ -17,6 +17,7 @@ from .. import metrics
 from ..build import DEFAULT_OUT, all_specs, build_all
 from ..physics.limits import INT32_MAX, INT32_MIN
 from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
+from .bindings import beneath, parameter_bindings
 from .plausibility import checked_recorder
 from .scenario import SET_MARKER, Scenario, ScenarioError, Value, load_scenario
 from .ssp import SystemStructureError, read_ssd
@@ -163,6 +164,18 @@ def _kpis(columns, scenario: Scenario, kt, static_load) -> dict[str, float]:
     return metrics.kpis(t, signals, warmup=scenario.experiment.warmup, kt=kt, static_load=static_load)
 
 
+def _ssd_bindings(scenario: Scenario, paths: dict) -> tuple[dict, dict]:
+    """The SSD's bindings and each bound component's variant key (bindings.beneath)."""
+    try:
+        bound = parameter_bindings(scenario.system_path)
+    except SystemStructureError as exc:
+        raise ConfigurationError(str(exc)) from None
+    specs = all_specs()
+    keys = {comp: specs[Path(paths[comp]).stem].variant_key for comp in bound
+            if comp in paths and Path(paths[comp]).stem in specs}
+    return bound, keys
+
+
 def prepare(scenario: Scenario, fmu_dir=None):
     """Everything that can fail on bad input, for every run, before anything runs."""
     try:
@@ -170,6 +183,7 @@ def prepare(scenario: Scenario, fmu_dir=None):
     except SystemStructureError as exc:
         raise ConfigurationError(str(exc)) from None
     paths = fmu_paths(system, fmu_dir)
+    bound, variant_keys = _ssd_bindings(scenario, paths)   # the SSD's ParameterBindings, beneath the scenario (bindings.py)
     record = [tuple(r.split(".", 1)) for r in scenario.record]
     for comp, var in record:
         if not any(c.name == comp for c in system.components):
@@ -178,7 +192,7 @@ def prepare(scenario: Scenario, fmu_dir=None):
     exp = scenario.experiment
     for case in scenario.cases:
         for seed in (exp.seeds or (None,)):
-            params = {c: dict(v) for c, v in case.parameters.items()}
+            params = beneath(bound, case.parameters, variant_keys)
             if seed is not None:
                 params.setdefault("Road", {})["seed"] = Value(seed, None, "experiment.seeds")
             cosim = CoSimulation(system, paths, {}, exp.step, coupling=exp.coupling,
