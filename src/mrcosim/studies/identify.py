@@ -214,6 +214,37 @@ def read_test_csv(path: str | Path) -> TestData:
                     hashlib.sha256(raw).hexdigest())
 
 
+# Magnitudes outside these ranges point to a unit mistake (the columns are SI): a vehicle or test-rig
+# MR damper gives 10 N .. 100 kN (Meng & Zhou's: 1.5 kN at 0.3 A), strokes of 0.1 mm .. 0.5 m and
+# 1 mA .. 10 A. A force in kN reads 1000 times too small, a displacement in mm 1000 times too large:
+# both land outside, and DE would fit a damper 1000 times too weak or too strong without complaint.
+PLAUSIBLE_PEAKS = {  # column -> (lowest, highest plausible peak, SI unit, unit if too large, unit if too small)
+    "displacement": (1e-4, 0.5, "m", "mm", "km"), "velocity": (1e-4, 10.0, "m/s", "mm/s", "km/s"),
+    "force": (10.0, 1e5, "N", "mN", "kN"), "current": (1e-3, 10.0, "A", "mA", "kA")}
+
+
+def unit_warnings(data: TestData) -> list[str]:
+    """Warnings where the data's magnitudes point to a unit mistake (``PLAUSIBLE_PEAKS``), and where the
+    velocity column is not the time derivative of the displacement column in the same unit system."""
+    out = []
+    for column, (low, high, unit, larger, smaller) in PLAUSIBLE_PEAKS.items():
+        peak = float(np.max(np.abs(getattr(data, column))))
+        if column == "current" and peak == 0.0:
+            continue   # a test at 0 A only is possible
+        if not low <= peak <= high:
+            bound, guess = (f"above {high:g}", larger) if peak > high else (f"below {low:g}", smaller)
+            out.append(f"{data.path}: column '{column}': peak {peak:.4g} {unit} is {bound} {unit}, implausible for "
+                       f"an MR damper test: is it in {guess}? (the columns must be SI)")
+    t, x, v = data.time, data.displacement, data.velocity
+    if t.size >= 3:
+        derivative = np.gradient(x, t)
+        rms_d, rms_v = float(np.sqrt(np.mean(derivative ** 2))), float(np.sqrt(np.mean(v ** 2)))
+        if rms_d > 0.0 and rms_v > 0.0 and not 0.2 <= rms_v / rms_d <= 5.0:
+            out.append(f"{data.path}: column 'velocity' is {rms_v / rms_d:.3g} times the time derivative of "
+                       f"'displacement' (RMS): are displacement and velocity in the same length unit (m, m/s)?")
+    return out
+
+
 def count_cycles(x: np.ndarray, v: np.ndarray) -> float:
     """Displacement cycles covered by the samples: the phase of the (x, v) orbit, summed.
 
@@ -518,9 +549,11 @@ class Identification:
     sign_smoothing: float
     max_nrmse: float
     seconds: float = 0.0
+    warnings: list[str] = field(default_factory=list)   # unit_warnings: magnitudes that look like a unit mistake
 
     def as_json(self) -> dict:
         return {
+            "warnings": list(self.warnings),
             "data": {"file": self.data.path.name, "sha256": self.data.sha256, "rows": int(self.data.time.size),
                      "levels": len(self.levels)},
             "model": "F = c0*v + k0*x + alpha*tanh(beta*(v + nu*sgn(x))) + f0, sgn(x) = tanh(x/eps)",
@@ -559,6 +592,9 @@ def identify(data: TestData, settings: DESettings | None = None, *, sign_smoothi
     if not (max_nrmse > 0):
         raise ValueError(f"max_nrmse must be > 0, got {max_nrmse!r}")
     start = _time.perf_counter()
+    warnings = unit_warnings(data)
+    for warning in warnings:
+        report(f"warning: {warning}")
     levels = split_levels(data, min_samples_per_cycle=min_samples_per_cycle)
     fits = []
     for j, level in enumerate(levels):
@@ -599,7 +635,7 @@ def identify(data: TestData, settings: DESettings | None = None, *, sign_smoothi
         validation.append({"current": level.current,
                            "nrmse": float(np.sqrt(np.mean((model - f) ** 2)) / (np.max(f) - np.min(f)))})
     return Identification(data, levels, fits, polynomials, values, validation, settings, float(sign_smoothing),
-                          float(max_nrmse), _time.perf_counter() - start)
+                          float(max_nrmse), _time.perf_counter() - start, warnings)
 
 
 def _provenance(ident: Identification) -> str:
