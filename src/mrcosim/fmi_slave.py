@@ -78,6 +78,13 @@ _Py_IncRef = ctypes.PYFUNCTYPE(None, ctypes.py_object)(("Py_IncRef", ctypes.pyth
 REFUSAL_CATEGORY = "mrcosimRefusal"   # the contract with native/fmi2_guard.c (REFUSAL_CATEGORY)
 
 
+def _drop_repeated_path(folder: str) -> None:
+    """pythonfmu inserts the resources folder at sys.path[0] at every fmi2Instantiate: keep one entry."""
+    import sys
+    while sys.path.count(folder) > 1:
+        sys.path.remove(folder)
+
+
 class FmuRefusal(Exception):
     """A call the slave refuses on purpose, raised to pythonfmu only through ``SpecSlave._refusal``.
 
@@ -93,11 +100,44 @@ def _same(a, b) -> bool:
     return a == b and math.copysign(1.0, a) == math.copysign(1.0, b)
 
 
-class SpecSlave(Fmi2Slave):
+class _OneClassPerModule(type(Fmi2Slave)):
+    """Metaclass of SpecSlave: pythonfmu's class lookup runs the slave module again, and gets the class.
+
+    pythonfmu 0.7.0's ``findClass`` (PySlaveInstance.cpp), run by every fmi2Instantiate, executes the
+    slave module's source once more with the module's dict as globals and a fresh dict as locals, scans
+    the classes defined there, then takes the class from the module. Three defects come with it: the
+    class defined by that run stays alive (a list of its MRO is never released), so each instantiate
+    leaks one more slave class with its methods (measured: about 8 KB per instantiate/free cycle, linear,
+    ``tests/test_resources.py``); the module's dict, a borrowed reference, is released once per call
+    (hidden today by the leaked methods, which hold it; without them it would be freed under the live
+    module); and the resources folder is inserted into sys.path again each time.
+
+    Here, a class statement run by that lookup (its frame has the module's dict as globals but other
+    locals; an import runs with one dict) returns the class the import defined instead of building a
+    new one, and takes the reference to the module's dict that ``findClass`` will drop. Each slave module
+    defines one SpecSlave class (fmus/<Name>/slave.py), so it is one reference per call. What is left
+    per instantiate is pythonfmu's: the MRO list and its repr strings, a few hundred bytes.
+    """
+
+    def __new__(mcls, name, bases, namespace, **kwargs):
+        import sys
+        caller = sys._getframe(1)
+        module = sys.modules.get(namespace.get("__module__", ""))
+        existing = getattr(module, name, None) if module is not None else None
+        if isinstance(existing, mcls) and caller.f_globals is module.__dict__ \
+                and caller.f_locals is not caller.f_globals:
+            _Py_IncRef(module.__dict__)
+            return existing
+        return super().__new__(mcls, name, bases, namespace, **kwargs)
+
+
+class SpecSlave(Fmi2Slave, metaclass=_OneClassPerModule):
     spec: ComponentSpec  # set by each FMU's slave class
 
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
+        if self.resources:
+            _drop_repeated_path(str(self.resources))
         if self.resources:
             add_search_dir(Path(self.resources) / "models")
         self.modelName = self.spec.name
@@ -113,6 +153,9 @@ class SpecSlave(Fmi2Slave):
         self._outputs_stale = True
         self._initialized = False
         self._time = 0.0
+        self._stop_time = None
+        self._started = False          # exit_initialization_mode succeeded once: start values are fixed
+        self.starts_given: set[str] = set()
         for var in self.spec.variables:
             self.values[var.name] = var.start
             self.register_variable(_TYPES[var.type](
@@ -141,7 +184,7 @@ class SpecSlave(Fmi2Slave):
 
     def _setter(self, var):
         if var.causality == "output":
-            return None
+            return self._start_setter(var.name) if var.exact_start else None
         name, is_input, is_parameter = var.name, var.causality == "input", var.causality == "parameter"
 
         def set_(value):
@@ -151,6 +194,17 @@ class SpecSlave(Fmi2Slave):
                 self._outputs_stale = True
             self.values[name] = value
         return set_
+
+    def _start_setter(self, name):
+        """An output with initial="exact" takes a start value before initialization (FMI 2.0 allows it in
+        instantiated and initializationMode); the slave's ``setup`` starts from ``self.values`` and may
+        refuse an inconsistent set (``self.starts_given`` names the outputs set)."""
+        def set_start(value):
+            if self._initialized or self._started:
+                raise self._refusal(f"output '{name}' takes a start value only before fmi2ExitInitializationMode")
+            self.values[name] = value
+            self.starts_given.add(name)
+        return set_start
 
     def _refresh_outputs(self):
         inputs = self._input_values()
@@ -248,13 +302,17 @@ class SpecSlave(Fmi2Slave):
 
     # ----------------------------------------------------------- FMI calls
     def setup_experiment(self, start_time, stop_time=None, tolerance=None):
+        if not math.isfinite(start_time) or (stop_time is not None and not math.isfinite(stop_time)):
+            raise self._refusal(f"fmi2SetupExperiment: start time {start_time!r} s and stop time {stop_time!r} s "
+                                f"must be finite")
         self._time = float(start_time)
+        self._stop_time = None if stop_time is None else float(stop_time)   # bounds work at setup (Road)
 
     def exit_initialization_mode(self):
         params = {v.name: self.values[v.name] for v in self.spec.by_causality("parameter")}
         try:
             self.setup(params)
-            self._initialized = True
+            self._initialized = self._started = True
             self._refresh_outputs()
         except ValueError as exc:
             self._initialized = False
@@ -268,8 +326,9 @@ class SpecSlave(Fmi2Slave):
         for name, value in inputs.items():
             if not math.isfinite(value):
                 return self._fail(f"input '{name}' is {value!r} at t = {current_time:.9g} s; step refused")
-        if not (step_size > 0.0):
-            return self._fail(f"communication step size must be > 0, got {step_size!r} at t = {current_time:.9g} s")
+        if not (step_size > 0.0 and math.isfinite(step_size) and math.isfinite(current_time)):
+            return self._fail(f"communication point {current_time!r} s and step size {step_size!r} s must be "
+                              f"finite, the step size > 0; step refused")
         try:
             self.advance(current_time, step_size, inputs)
         except (ValueError, ArithmeticError) as exc:

@@ -116,6 +116,7 @@ from __future__ import annotations
 
 import difflib
 import math
+import shutil
 from ctypes import CFUNCTYPE, byref, c_double, c_int, c_size_t, c_uint, c_void_p, cast
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -127,6 +128,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, 
     fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi2 import calloc, free
 
+from ..physics.limits import INT32_MAX, INT32_MIN
 from .ssp import SystemStructure
 
 _isfinite = math.isfinite
@@ -262,6 +264,11 @@ class Slave:
                 except Exception:  # already failed; freeing what can be freed is all that is left
                     pass
             self.fmu = None
+        if self.unzipdir is not None:
+            # fmpy's extract() makes one folder per instance (about 1.1 MB for ours) and never removes it;
+            # the FMU's libraries stay mapped, so on Linux the folder can go while they are loaded.
+            shutil.rmtree(self.unzipdir, ignore_errors=True)
+            self.unzipdir = None
 
 
 # fmpy's logger proxy formats messages in C and keeps ONE logger per process, so
@@ -314,8 +321,12 @@ def _real(value, comp, name) -> float:
 
 
 def _integer(value, comp, name) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or int(value) != value:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) \
+            or int(value) != value:
         raise ConfigurationError(f"component '{comp}': '{name}' is Integer, got {value!r}")
+    if not INT32_MIN <= value <= INT32_MAX:   # fmpy's ctypes conversion would wrap it silently
+        raise ConfigurationError(f"component '{comp}': '{name}' is a 32-bit FMI Integer, {value!r} is outside "
+                                 f"[{INT32_MIN}, {INT32_MAX}]")
     return int(value)
 
 

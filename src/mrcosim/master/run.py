@@ -15,7 +15,10 @@ import numpy as np
 
 from .. import metrics
 from ..build import DEFAULT_OUT, all_specs, build_all
+from ..physics.limits import INT32_MAX, INT32_MIN
 from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
+from .bindings import beneath, parameter_bindings
+from .plausibility import checked_recorder
 from .scenario import SET_MARKER, Scenario, ScenarioError, Value, load_scenario
 from .ssp import SystemStructureError, read_ssd
 
@@ -134,6 +137,9 @@ def _check_type(val: Value, var, what: str) -> None:
         ok = isinstance(value, str)
     if not ok:
         raise ConfigurationError(f"{what} is {var.type}, got {value!r}")
+    if var.type in ("Integer", "Enumeration") and not INT32_MIN <= value <= INT32_MAX:
+        raise ConfigurationError(f"{what} is an FMI Integer (32-bit): {value!r} is outside "
+                                 f"[{INT32_MIN}, {INT32_MAX}] and would wrap")
 
 
 def _vehicle_constants(cosim: CoSimulation, params: dict) -> tuple[float, float]:
@@ -158,6 +164,18 @@ def _kpis(columns, scenario: Scenario, kt, static_load) -> dict[str, float]:
     return metrics.kpis(t, signals, warmup=scenario.experiment.warmup, kt=kt, static_load=static_load)
 
 
+def _ssd_bindings(scenario: Scenario, paths: dict) -> tuple[dict, dict]:
+    """The SSD's bindings and each bound component's variant key (bindings.beneath)."""
+    try:
+        bound = parameter_bindings(scenario.system_path)
+    except SystemStructureError as exc:
+        raise ConfigurationError(str(exc)) from None
+    specs = all_specs()
+    keys = {comp: specs[Path(paths[comp]).stem].variant_key for comp in bound
+            if comp in paths and Path(paths[comp]).stem in specs}
+    return bound, keys
+
+
 def prepare(scenario: Scenario, fmu_dir=None):
     """Everything that can fail on bad input, for every run, before anything runs."""
     try:
@@ -165,6 +183,7 @@ def prepare(scenario: Scenario, fmu_dir=None):
     except SystemStructureError as exc:
         raise ConfigurationError(str(exc)) from None
     paths = fmu_paths(system, fmu_dir)
+    bound, variant_keys = _ssd_bindings(scenario, paths)   # the SSD's ParameterBindings, beneath the scenario (bindings.py)
     record = [tuple(r.split(".", 1)) for r in scenario.record]
     for comp, var in record:
         if not any(c.name == comp for c in system.components):
@@ -173,13 +192,15 @@ def prepare(scenario: Scenario, fmu_dir=None):
     exp = scenario.experiment
     for case in scenario.cases:
         for seed in (exp.seeds or (None,)):
-            params = {c: dict(v) for c, v in case.parameters.items()}
+            params = beneath(bound, case.parameters, variant_keys)
             if seed is not None:
                 params.setdefault("Road", {})["seed"] = Value(seed, None, "experiment.seeds")
             cosim = CoSimulation(system, paths, {}, exp.step, coupling=exp.coupling,
                                  step_multiples=exp.step_multiples, stop_time=exp.stop_time)
             cosim.parameters = resolve_parameters(cosim, params, case.name)
             recorder = Recorder(record, exp.record_every)
+            if exp.check_plausibility:
+                recorder = checked_recorder(recorder)   # divergence detection: master/plausibility.py
             recorder.bind(cosim)
             plans.append((case, seed, cosim, recorder))
     return system, plans
