@@ -360,9 +360,9 @@ def test_csv_header_is_case_insensitive_and_columns_may_be_reordered(tmp_path):
 @pytest.mark.parametrize("text,fragment", [
     ("dist,height\n0,0\n1,0\n", "lacks column(s) distance"),
     ("distance,height\n0,0\n2,0\n1,0\n", "row 4: distance 1.0 m is not greater"),
-    ("distance,height\n0,0\n1,nan\n", "row 3: height 'nan' is not finite"),
-    ("distance,height\n0,0\n1,abc\n", "row 3: height 'abc' is not a number"),
-    ("distance,height\n0,0\n1\n", "row 3: height '' is not a number"),
+    ("distance,height\n0,0\n1,nan\n", "row 3: height is not finite"),
+    ("distance,height\n0,0\n1,abc\n", "row 3: height is not a number"),
+    ("distance,height\n0,0\n1\n", "row 3: height is not a number"),
     ("distance,height\n0,0\n", "at least 2 data rows"),
     ("", "empty file"),
 ], ids=["missing-column", "non-monotonic", "nan", "non-number", "short-row", "one-row", "empty"])

@@ -5,6 +5,11 @@ Every check runs on every FMU given (default: the project's FMUs in
 detail; the command prints a table, optionally writes the report as JSON,
 and exits 1 if any check failed. Checks, in order:
 
+``archive-entries``
+    every zip entry is a plain relative file or folder (``mrcosim.archive``:
+    no ``..``, absolute names, drive letters, backslashes, links or devices,
+    no name twice). It runs first, before anything extracts the FMU; if it
+    fails, every other check fails as "not run" and nothing is extracted.
 ``fmpy-validate``
     ``fmpy.validation.validate_fmu`` reports no problem.
 ``fmi2-schema``
@@ -92,9 +97,9 @@ from .. import __version__
 NATIVE = Path(__file__).resolve().parents[1] / "native"
 HOST_SOURCE = NATIVE / "fmu_host.c"
 DEFAULT_TREE = Path(__file__).resolve().parents[3] / "build" / "cross-check"
-CHECKS = ("fmpy-validate", "fmi2-schema", "c-host", "cross-check-tree", "cross-check-reproduce",
+CHECKS = ("archive-entries", "fmpy-validate", "fmi2-schema", "c-host", "cross-check-tree", "cross-check-reproduce",
           "dostep-before-init", "getreal-bad-vr", "two-instances", "reset-rerun", "terminate-free", "wrong-guid")
-ROBUSTNESS = CHECKS[5:]
+ROBUSTNESS = CHECKS[CHECKS.index("dostep-before-init"):]
 # Why an unguarded pythonfmu 0.7.0 binary fails these (module docstring); our FMUs have the guard.
 PYTHONFMU_LIMITATION = {
     "dostep-before-init": "unguarded pythonfmu 0.7.0 binary: it maps a False from do_step to fmi2Discard and any "
@@ -597,8 +602,20 @@ def _host_settings(fmu: Path) -> dict:
 
 def check_fmu(fmu: Path, *, fmus_dir: Path, tree: Path, host: Path | None, workdir: Path) -> FmuReport:
     fmu = Path(fmu)
-    report = FmuReport(_fmu_name(fmu), str(fmu))
+    from ..archive import ArchiveError, entry_problems
+    try:
+        unsafe = entry_problems(fmu)
+    except ArchiveError as exc:
+        unsafe = [str(exc)]
+    report = FmuReport(_fmu_name(fmu) if not unsafe else Path(fmu).stem, str(fmu))
     add = report.checks.append
+    add(Check("archive-entries", not unsafe, "; ".join(unsafe[:5]) + (f" (and {len(unsafe) - 5} more)"
+                                                                     if len(unsafe) > 5 else "")
+              or "every entry is a plain relative file or folder"))
+    if unsafe:   # nothing may extract it: the other checks are not run
+        report.checks += [Check(name, False, "not run: the archive has unsafe entries (archive-entries)")
+                          for name in CHECKS[1:]]
+        return report
 
     def guarded(name, fn):
         try:

@@ -62,6 +62,30 @@ class Run:
     parameters_checked: int = 0
 
 
+def _read_checked(ssp_path):
+    """read_ssp after every entry of the archive and of each FMU in it is checked (mrcosim.archive), and
+    each component's source is inside the archive (mrcosim.master.ssp.source_problem, via read_ssd):
+    libcosim extracts both itself, without such checks."""
+    from ..archive import ArchiveError, check_archive
+    try:
+        check_archive(ssp_path)
+    except ArchiveError as exc:
+        raise LibcosimError(str(exc)) from None
+    content = read_ssp(ssp_path)
+    try:
+        for comp, fmu in content.fmus.items():
+            if not Path(fmu).is_file():
+                raise LibcosimError(f"{ssp_path}: component '{comp}': its source is not a file in the archive")
+            check_archive(fmu)
+    except ArchiveError as exc:
+        remove(content)
+        raise LibcosimError(f"{ssp_path}: {exc}") from None
+    except LibcosimError:
+        remove(content)
+        raise
+    return content
+
+
 def _ns(seconds: float) -> int:
     return int(round(seconds * 1e9))
 
@@ -119,7 +143,7 @@ def run_libcosim(ssp_path, *, step: float | None = None, stop_time: float | None
     from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
     from libcosimpy.CosimObserver import CosimObserver
     log_output_level(CosimLogLevel.WARNING)   # libcosim's default prints every FMI Library call (debug)
-    content = read_ssp(ssp_path)
+    content = _read_checked(ssp_path)
     try:
         step, stop, record = _settings(content, step, stop_time, record)
         try:
@@ -185,7 +209,7 @@ def run_ours(ssp_path, *, coupling: str = "jacobi-transfer", step: float | None 
              stop_time: float | None = None, record=None) -> Run:
     """Run ``ssp_path`` (its FMUs, parameter values and system) in ``mrcosim.master``."""
     from ..master.cosim import CoSimulation, Recorder, run_loop
-    content = read_ssp(ssp_path)
+    content = _read_checked(ssp_path)
     try:
         step, stop, record = _settings(content, step, stop_time, record)
         cosim = CoSimulation(content.system, content.fmus, content.parameters, step, coupling=coupling,

@@ -8,9 +8,9 @@ from pathlib import Path
 def cmd_run(args) -> int:
     from ..cli import UserError
     from .cosim import ConfigurationError
-    from .results import table, write_results
+    from .results import table
     from .run import run
-    from .scenario import ScenarioError
+    from .scenario import ScenarioError, load_scenario
     from .ssp import SystemStructureError
     overrides = list(args.set or [])
     if args.stop_time is not None:
@@ -18,21 +18,37 @@ def cmd_run(args) -> int:
     if args.step is not None:
         overrides.append(f"experiment.step={args.step!r}")
         overrides.append(f"experiment.output_interval={args.step!r}")
+    from .results import OutputError
+    from .run import RunInterrupted
+    interrupted = False
     try:
-        result = run(args.scenario, overrides=overrides, fmu_dir=args.fmu_dir, progress=True)
-    except (ScenarioError, ConfigurationError, SystemStructureError) as exc:
+        scenario = load_scenario(args.scenario, overrides)
+        out = Path(args.out) if args.out else Path("out") / scenario.name
+        result = run(scenario, fmu_dir=args.fmu_dir, out=out, progress=True)
+    except (ScenarioError, ConfigurationError, SystemStructureError, OutputError) as exc:
         raise UserError(str(exc)) from None
+    except RunInterrupted as exc:
+        result, interrupted = exc.result, True
+    except KeyboardInterrupt:   # a second Ctrl-C: stopped at once, nothing written
+        print("mrcosim: interrupted; no results written", file=sys.stderr)
+        return 130
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     for note in result.loop_breaks:
         print(f"note: {note}", file=sys.stderr)
-    out = Path(args.out) if args.out else Path("out") / result.scenario.name
-    written = write_results(result, out)
     print(table(result))
-    print(f"\nwrote {len(written)} files to {out}/ (summary.json, per case results.csv and results.mat, plots)")
+    if result.runs:
+        print(f"\nwrote {2 * len(result.runs) + 3} files to {out}/ (summary.json, per case results.csv and "
+              f"results.mat, plots)")
     failed = [r for r in result.runs if not r.complete]
     for r in failed:
         print(f"error: run '{r.label}' stopped: {r.error} (results up to there are kept)", file=sys.stderr)
+    if interrupted:
+        kept = sum(r.complete for r in result.runs)
+        print(f"mrcosim: interrupted: {kept} finished run(s) kept in {out}/; summary.json marks the interrupted "
+              f"run incomplete" if result.runs else "mrcosim: interrupted before the first run; nothing written",
+              file=sys.stderr)
+        return 130
     return 1 if failed else 0
 
 

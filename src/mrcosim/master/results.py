@@ -2,11 +2,48 @@
 
 CSV follows the FMI cross-check conventions: first column "time", quoted
 variable names in the header, one row per output point, SI values.
+
+The output folder is never seen half written (``write_results``):
+
+1. ``check_output(out)`` before anything runs: ``out`` is not a file, its
+   parent can be written (probed by creating and removing a folder there:
+   read-only mounts and permissions answer the same way), and ``out`` holds
+   only what an earlier mrcosim run wrote (the files its manifest
+   ``.mrcosim-manifest.json`` lists; a folder of an older mrcosim without a
+   manifest is recognised by its file names). A folder with any other file
+   is refused, never cleaned: mrcosim deletes only what it wrote.
+2. ``output_lock(out)``: a lock file ``.<name>.mrcosim.lock`` beside ``out``
+   (filelock), held from before the first step to the end of writing; a
+   second run into the same folder is refused at once, naming the folder
+   and the process that holds it (``.<name>.mrcosim.owner`` beside it).
+3. Everything is written into a new folder beside ``out``
+   (``.<name>.mrcosim-tmp-*``), the manifest next to last, ``summary.json``
+   last; then that folder takes the place of ``out`` in one step (Linux:
+   ``renameat2(RENAME_EXCHANGE)``, so a reader or a ``kill -9`` sees either
+   the old complete folder or the new complete one; elsewhere two renames,
+   the old folder being moved aside for the instant between them) and the
+   old folder is removed. Files of the earlier run that this one does not
+   write go with it.
+
+Disk and permission errors (no space, read-only, permission denied) become
+an ``OutputError``: one line naming the folder and the reason; the earlier
+contents of ``out`` are then untouched and the temporary folder is removed.
 """
 from __future__ import annotations
 
+import contextlib
+import ctypes
+import errno
+import glob
 import json
 import math
+import os
+import re
+import shutil
+import socket
+import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -22,12 +59,15 @@ TABLE_KPIS = ("rms_body_acceleration", "rms_body_acceleration_wk", "rms_suspensi
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
+    """Values as ``repr(float)`` (the shortest text that reads back to the same double)."""
     names = list(columns)
-    data = np.column_stack([columns[n] for n in names]) if columns["time"].size else np.empty((0, len(names)))
+    data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names]) if len(columns["time"]) \
+        else np.empty((0, len(names)))
+    rows = data.tolist()   # Python floats: map(repr) over lists is the fast path to the same text
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write(",".join(f'"{n}"' for n in names) + "\n")
-        for row in data:
-            f.write(",".join(repr(float(v)) for v in row) + "\n")
+        for start in range(0, len(rows), 4096):
+            f.write("".join([",".join(map(repr, row)) + "\n" for row in rows[start:start + 4096]]))
 
 
 def write_mat(path: Path, columns: dict[str, np.ndarray], meta: dict) -> None:
@@ -63,6 +103,9 @@ def reference_reductions(result, name: str) -> dict[str, float]:
     return {k: 1.0 - own[k] / base[k] for k in own if k in base and base[k] != 0.0}
 
 
+NOT_RUN = "not run: the run was interrupted before this case"
+
+
 def summary(result) -> dict:
     cases = []
     comp = result.scenario.comparison
@@ -84,7 +127,7 @@ def summary(result) -> dict:
             entry["seeds"] = [{"seed": r.seed, "complete": r.complete, "error": r.error,
                                "kpis": {k: _finite(v) for k, v in r.kpis.items()}} for r in runs]
         else:
-            entry["error"] = runs[0].error
+            entry["error"] = runs[0].error if runs else NOT_RUN
         cases.append(entry)
     exp = result.scenario.experiment
     return {"scenario": result.scenario.name, "description": result.scenario.description,
@@ -93,6 +136,8 @@ def summary(result) -> dict:
             "kpi_units": KPI_UNITS, "order": result.order, "loop_breaks": result.loop_breaks,
             "warnings": result.warnings,
             "comparison": None if comp is None else {"baseline": comp.baseline, "source": comp.source},
+            "complete": result.complete and all(c["complete"] for c in cases),
+            "interrupted": bool(getattr(result, "interrupted", False)),
             "cases": cases}
 
 
@@ -154,6 +199,8 @@ def plot(result, out: Path) -> list[Path]:
                ("Vehicle.tyre_deflection", "tyre deflection [m]")]
     fig, axes = plt.subplots(len(signals), 1, figsize=(10, 8), sharex=True)
     for name in result.case_names():
+        if not result.runs_of(name):
+            continue   # not run (interrupted)
         run = result.runs_of(name)[0]
         for ax, (sig, label) in zip(axes, signals):
             if sig in run.columns:
@@ -183,20 +230,226 @@ def plot(result, out: Path) -> list[Path]:
     return written
 
 
+# ------------------------------------------------------------------ the output folder (module docstring)
+
+MANIFEST = ".mrcosim-manifest.json"
+# What mrcosim wrote before it kept a manifest: recognised by name, so that such folders can be replaced.
+_LEGACY = re.compile(r"(summary\.json|time_histories\.png|kpis\.png|[A-Za-z0-9][A-Za-z0-9_.-]*/results\.(csv|mat))")
+_REASONS = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",
+            errno.EACCES: "permission denied", errno.EPERM: "operation not permitted",
+            errno.EROFS: "read-only file system", errno.ENOTDIR: "a part of the path is a file, not a folder",
+            errno.EEXIST: "it exists already", errno.ENAMETOOLONG: "name too long"}
+
+
+class OutputError(Exception):
+    """Results cannot be written where asked; the message names the folder and the reason (one line)."""
+
+
+def reason(exc: OSError) -> str:
+    return _REASONS.get(exc.errno) or exc.strerror or type(exc).__name__
+
+
+def _files(folder: Path) -> list[str]:
+    """Every file below ``folder``, as relative '/' paths (folders themselves are not listed)."""
+    out = []
+    for root, dirs, names in os.walk(folder):
+        rel = Path(root).relative_to(folder)
+        out += [(rel / n).as_posix() for n in names]
+        out += [(rel / d).as_posix() for d in dirs if (Path(root) / d).is_symlink()]
+    return sorted(out)
+
+
+def earlier_files(out: Path) -> list[str]:
+    """The files of an earlier mrcosim run in ``out`` ([] if there is none); OutputError if ``out`` holds
+    anything else (mrcosim never deletes a file it did not write)."""
+    if not out.is_dir():
+        return []
+    present = _files(out)
+    manifest = out / MANIFEST
+    try:
+        listed = set(json.loads(manifest.read_text(encoding="utf-8"))["files"]) | {MANIFEST}
+    except FileNotFoundError:
+        listed = {p for p in present if _LEGACY.fullmatch(p)}
+    except (OSError, ValueError, KeyError, TypeError):
+        raise OutputError(f"--out {out}: its {MANIFEST} is unreadable, so mrcosim cannot tell its own files "
+                          f"from others; remove the folder or choose another --out") from None
+    unknown = [p for p in present if p not in listed]
+    if unknown:
+        more = f" and {len(unknown) - 1} more" if len(unknown) > 1 else ""
+        raise OutputError(f"--out {out}: the folder holds files mrcosim did not write ({unknown[0]!r}{more}); "
+                          f"mrcosim replaces only its own results: choose another --out or move them away")
+    return present
+
+
+def check_output(out) -> None:
+    """``out`` can take this run's results (module docstring, 1); OutputError otherwise. No side effect
+    but a probe folder created and removed in the nearest existing ancestor."""
+    out = Path(out)
+    if out.is_symlink() and not out.is_dir():
+        raise OutputError(f"--out {out}: is a broken symbolic link")
+    if out.exists() and not out.is_dir():
+        raise OutputError(f"--out {out}: is a file, not a folder")
+    earlier_files(out)
+    ancestor = out.absolute().parent
+    while not ancestor.exists():
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputError(f"--out {out}: cannot be created: {ancestor} is a file, not a folder")
+    try:
+        os.rmdir(tempfile.mkdtemp(prefix=".mrcosim-probe-", dir=ancestor))
+    except OSError as exc:
+        raise OutputError(f"--out {out}: cannot write in {ancestor}: {reason(exc)}") from None
+
+
+# one lock per output folder and process: write_results inside run() takes the lock run() holds
+_HELD: dict[str, list] = {}
+
+
+def _lock_paths(out: Path) -> tuple[Path, Path]:
+    real = Path(os.path.realpath(out))
+    parent, name = real.parent, real.name
+    return parent / f".{name}.mrcosim.lock", parent / f".{name}.mrcosim.owner"
+
+
+@contextlib.contextmanager
+def output_lock(out):
+    """Hold the lock of the output folder ``out`` (module docstring, 2); OutputError if another process has it."""
+    from filelock import FileLock, Timeout
+    out = Path(out)
+    key = os.path.realpath(out)
+    if key in _HELD:
+        _HELD[key][1] += 1
+        try:
+            yield
+        finally:
+            _HELD[key][1] -= 1
+        return
+    lock_path, owner_path = _lock_paths(out)
+    try:
+        lock_path.parent.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(str(lock_path), timeout=0)
+        lock.acquire()
+    except Timeout:
+        try:
+            owner = json.loads(owner_path.read_text(encoding="utf-8"))
+            who = f"process {int(owner['pid'])} on {str(owner['host'])[:64]}, started {str(owner['started'])[:32]}"
+        except (OSError, ValueError, KeyError, TypeError):
+            who = "another process"
+        raise OutputError(f"--out {out}: another mrcosim run is writing into this folder ({who}); wait for it "
+                          f"to finish or choose another --out") from None
+    except OSError as exc:
+        raise OutputError(f"--out {out}: cannot create the lock {lock_path}: {reason(exc)}") from None
+    _HELD[key] = [lock, 1]
+    try:
+        try:
+            _write_atomically(owner_path, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                                      "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+                                                      "out": key}))
+        except OSError:
+            pass   # the owner note only improves the other process's message
+        yield
+    finally:
+        del _HELD[key]
+        with contextlib.suppress(OSError):
+            owner_path.unlink()
+        lock.release()
+
+
+def _write_atomically(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + f".{os.getpid()}.part")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _exchange(a: Path, b: Path) -> bool:
+    """Swap two folders in one step (Linux renameat2 RENAME_EXCHANGE); False where that is not available."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        fn = ctypes.CDLL(None, use_errno=True).renameat2
+    except (AttributeError, OSError):
+        return False
+    at_fdcwd, rename_exchange = -100, 2
+    if fn(at_fdcwd, os.fsencode(a), at_fdcwd, os.fsencode(b), rename_exchange) == 0:
+        return True
+    code = ctypes.get_errno()
+    if code in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP):
+        return False   # this file system cannot exchange: fall back to two renames
+    raise OSError(code, os.strerror(code), str(b))
+
+
+def _move_into_place(new: Path, out: Path) -> Path | None:
+    """``new`` becomes ``out``; returns the folder that now holds the old results (to remove), if any."""
+    if not out.exists():
+        os.rename(new, out)
+        return None
+    if _exchange(new, out):
+        return new
+    aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.mrcosim-old-", dir=out.parent))
+    os.rmdir(aside)
+    os.rename(out, aside)
+    os.rename(new, out)
+    return aside
+
+
 def write_results(result, out: Path) -> list[Path]:
-    out.mkdir(parents=True, exist_ok=True)
+    """Write every file of ``result`` into the folder ``out``, atomically (module docstring)."""
+    out = Path(out)
+    real = Path(os.path.realpath(out))   # a symbolic link to a folder: its target is replaced, the link stays
+    with output_lock(out):
+        check_output(out)   # again: the folder may have changed while the runs ran
+        _remove_leftovers(real)
+        old = None
+        try:
+            real.parent.mkdir(parents=True, exist_ok=True)
+            tmp = Path(tempfile.mkdtemp(prefix=f".{real.name}.mrcosim-tmp-", dir=real.parent))
+        except OSError as exc:
+            raise OutputError(f"cannot write results to {out}/: {reason(exc)}") from None
+        try:
+            os.chmod(tmp, 0o777 & ~_umask())   # mkdtemp makes it private; the results folder is not
+            written = _write_all(result, tmp)
+            old = _move_into_place(tmp, real)
+        except OSError as exc:
+            raise OutputError(f"cannot write results to {out}/: {reason(exc)}; the earlier contents of {out}/ "
+                              f"are unchanged") from None
+        finally:
+            if tmp.exists() and tmp != old:
+                shutil.rmtree(tmp, ignore_errors=True)
+            if old is not None:
+                shutil.rmtree(old, ignore_errors=True)
+    return [out / p for p in written]
+
+
+def _remove_leftovers(real: Path) -> None:
+    """Temporary folders of runs into ``real`` that were killed while writing (the lock is ours, so no
+    live run owns them)."""
+    if real.parent.is_dir():
+        for kind in ("tmp", "old"):
+            for folder in real.parent.glob(f".{glob.escape(real.name)}.mrcosim-{kind}-*"):
+                shutil.rmtree(folder, ignore_errors=True)
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _write_all(result, folder: Path) -> list[str]:
+    """Every file into ``folder`` (a fresh one); summary.json last. Returns the relative paths."""
     written = []
     for run in result.runs:
-        folder = out / run.label
-        folder.mkdir(exist_ok=True)
-        write_csv(folder / "results.csv", run.columns)
+        (folder / run.label).mkdir(exist_ok=True)
+        write_csv(folder / run.label / "results.csv", run.columns)
         meta = {"scenario": result.scenario.name, "case": run.name,
                 "seed": -1 if run.seed is None else run.seed, "complete": int(run.complete),
                 "error": run.error or ""}
-        write_mat(folder / "results.mat", run.columns, meta)
-        written += [folder / "results.csv", folder / "results.mat"]
-    path = out / "summary.json"
-    path.write_text(json.dumps(summary(result), indent=2) + "\n", encoding="utf-8")
-    written.append(path)
-    written += plot(result, out)
-    return written
+        write_mat(folder / run.label / "results.mat", run.columns, meta)
+        written += [f"{run.label}/results.csv", f"{run.label}/results.mat"]
+    written += [p.relative_to(folder).as_posix() for p in plot(result, folder)]
+    text = json.dumps(summary(result), indent=2) + "\n"
+    (folder / MANIFEST).write_text(json.dumps({"written_by": "mrcosim", "scenario": result.scenario.name,
+                                               "files": written + ["summary.json"]}, indent=2) + "\n",
+                                   encoding="utf-8")
+    (folder / "summary.json").write_text(text, encoding="utf-8")
+    return written + ["summary.json"]

@@ -2,11 +2,26 @@
 
 ``run(scenario) -> Result`` is the Python API; ``mrcosim run`` wraps it.
 Every input is validated for every case before the first FMU is stepped, so
-bad input fails fast and writes nothing.
+bad input fails fast and writes nothing: the scenario, the system, the
+output folder (``results.check_output``) and every FMU parameter value, the
+last by instantiating and initializing each distinct (FMU, values) of every
+run once (``check_parameter_ranges``: the FMU's own range checks, whatever
+its flavour or vendor).
+
+Ctrl-C (SIGINT) during ``run`` only asks to stop (``interruptible``): the
+run in progress stops at its next communication point and is kept as
+incomplete ("interrupted by the user at t = ... s"), the finished runs are
+kept, the cases not started are not run; the results are written if ``out``
+was given, then ``RunInterrupted`` (a KeyboardInterrupt carrying the Result)
+is raised. A second Ctrl-C interrupts at once, wherever Python is.
 """
 from __future__ import annotations
 
+import contextlib
 import math
+import shutil
+import signal
+import threading
 import time as _time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +62,7 @@ class Result:
     order: list[str]
     loop_breaks: list[str]
     warnings: list[str] = field(default_factory=list)
+    interrupted: bool = False      # Ctrl-C: the runs after the interrupted one were not started
 
     @property
     def complete(self) -> bool:
@@ -158,6 +174,17 @@ def _kpis(columns, scenario: Scenario, kt, static_load) -> dict[str, float]:
     return metrics.kpis(t, signals, warmup=scenario.experiment.warmup, kt=kt, static_load=static_load)
 
 
+def _check_archives(paths: dict[str, Path]) -> None:
+    """No FMU is extracted before its entry names are checked (mrcosim.archive)."""
+    from ..archive import ArchiveError, check_archive
+    for comp, path in paths.items():
+        if Path(path).is_file():
+            try:
+                check_archive(path)
+            except ArchiveError as exc:
+                raise ConfigurationError(f"component '{comp}': {exc}") from None
+
+
 def prepare(scenario: Scenario, fmu_dir=None):
     """Everything that can fail on bad input, for every run, before anything runs."""
     try:
@@ -165,6 +192,7 @@ def prepare(scenario: Scenario, fmu_dir=None):
     except SystemStructureError as exc:
         raise ConfigurationError(str(exc)) from None
     paths = fmu_paths(system, fmu_dir)
+    _check_archives(paths)
     record = [tuple(r.split(".", 1)) for r in scenario.record]
     for comp, var in record:
         if not any(c.name == comp for c in system.components):
@@ -185,11 +213,93 @@ def prepare(scenario: Scenario, fmu_dir=None):
     return system, plans
 
 
+class RunInterrupted(KeyboardInterrupt):
+    """Ctrl-C stopped ``run``; ``result`` holds the finished runs and the interrupted one (incomplete)."""
+
+    def __init__(self, result: Result):
+        super().__init__("interrupted by the user")
+        self.result = result
+
+
+class StopRequest:
+    """Set by the SIGINT handler of ``interruptible``; checked by the run loop at every communication point."""
+
+    def __init__(self):
+        self.requested = False
+
+
+class _Interrupted(Exception):
+    """Raised from the per-step callback inside run_loop (which then terminates the FMUs)."""
+
+
+@contextlib.contextmanager
+def interruptible():
+    """While inside: the first SIGINT sets ``StopRequest.requested`` (no exception anywhere, so none can land
+    inside an FMU's Python and come back as an FMU error); a second one raises KeyboardInterrupt as usual.
+    Outside the main thread signals cannot be handled: then Ctrl-C behaves as Python's default."""
+    stop = StopRequest()
+    if threading.current_thread() is not threading.main_thread():
+        yield stop
+        return
+
+    def handler(signum, frame):
+        stop.requested = True
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield stop
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def check_parameter_ranges(plans) -> None:
+    """Instantiate and initialize each distinct (component, FMU, values) of every run once, then free it, so
+    that a value only the FMU checks (a range, say ``ms = -1``) fails before the first run steps.
+    ConfigurationError naming the run, the FMU and its message."""
+    seen = set()
+    for case, seed, cosim, _ in plans:
+        for name, slave in cosim.slaves.items():
+            values = cosim.parameters.get(name, {})
+            key = (name, str(slave.path), repr(sorted(values.items())))
+            if key in seen:
+                continue
+            seen.add(key)
+            label = case.name if seed is None else f"{case.name}-seed{seed}"
+            try:
+                slave.instantiate(cosim.start_time, cosim.stop_time)
+                slave.set_values(values, cosim.start_time)
+                slave.call("enterInitializationMode", cosim.start_time, slave.fmu.enterInitializationMode)
+                slave.call("exitInitializationMode", cosim.start_time, slave.fmu.exitInitializationMode)
+            except CoSimulationError as exc:
+                raise ConfigurationError(f"case '{label}': {exc} (checked before any run started)") from None
+            finally:
+                slave.free()
+                if slave.unzipdir:
+                    shutil.rmtree(slave.unzipdir, ignore_errors=True)
+                    slave.unzipdir = None
+
+
 def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
         progress: bool = False) -> Result:
-    """Run a scenario (path, dict or Scenario) and return its Result; write files if ``out`` is given."""
+    """Run a scenario (path, dict or Scenario) and return its Result; write files if ``out`` is given.
+
+    Ctrl-C: RunInterrupted (module docstring); ``out`` unusable or a disk error: results.OutputError."""
+    from .results import check_output, output_lock, write_results
     scenario = source if isinstance(source, Scenario) else load_scenario(source, overrides)
-    system, plans = prepare(scenario, fmu_dir)
+    if out is not None:
+        check_output(Path(out))
+    with interruptible() as stop, (output_lock(Path(out)) if out is not None else contextlib.nullcontext()):
+        system, plans = prepare(scenario, fmu_dir)
+        check_parameter_ranges(plans)
+        result = _run_plans(scenario, plans, stop, progress)
+        if out is not None and result.runs:   # interrupted before the first step: nothing to replace the old with
+            write_results(result, Path(out))
+    if result.interrupted:
+        raise RunInterrupted(result)
+    return result
+
+
+def _run_plans(scenario: Scenario, plans, stop: StopRequest, progress: bool) -> Result:
     exp = scenario.experiment
     bar = None
     if progress:
@@ -197,16 +307,31 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
         # delay: no bar for runs shorter than 2 s; disable=None: none when stderr is not a terminal
         bar = tqdm(total=exp.n_steps * len(plans), unit="step", delay=2.0, leave=False,
                    desc=scenario.name, disable=None, mininterval=0.5)
+
+    def each_step(n):   # run_loop calls it once per macro step: the communication point to stop at
+        if stop.requested:
+            raise _Interrupted
+        if bar is not None:
+            bar.update(n)
     runs = []
     first = plans[0][2]
+    interrupted = stop.requested
     try:
         for case, seed, cosim, recorder in plans:
+            if interrupted:
+                break
             start = _time.perf_counter()
             error = None
             try:
-                run_loop(cosim, recorder, exp.n_steps, progress=bar.update if bar else None)
+                run_loop(cosim, recorder, exp.n_steps, progress=each_step)
+            except (_Interrupted, KeyboardInterrupt):
+                interrupted = True
             except CoSimulationError as exc:
-                error = str(exc)
+                # a second Ctrl-C inside an FMU's Python comes back as an FMU error: it is the user's
+                interrupted = stop.requested
+                error = None if interrupted else str(exc)
+            if interrupted:
+                error = f"interrupted by the user at t = {cosim.time:.9g} s"
             columns = {k: np.asarray(v, dtype=float) for k, v in recorder.columns().items()}
             kpis = {}
             if error is None and "Vehicle" in cosim.slaves:   # KPIs are the quarter car's; a rig has none
@@ -217,8 +342,4 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
     finally:
         if bar is not None:
             bar.close()
-    result = Result(scenario, runs, first.order, first.loop_breaks, list(first.warnings))
-    if out is not None:
-        from .results import write_results
-        write_results(result, Path(out))
-    return result
+    return Result(scenario, runs, first.order, first.loop_breaks, list(first.warnings), interrupted)

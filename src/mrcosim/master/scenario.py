@@ -118,6 +118,19 @@ class Scenario:
     raw: dict = field(default_factory=dict, repr=False)
 
 
+# Scenario and case names become folder names (out/<scenario>/<case>[-seedN]): a plain file-name alphabet,
+# no leading '.', bounded length, so that no name can point elsewhere ('/abs', '../x') or hide.
+SAFE_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+
+
+def _safe_name(origin: str, key: str, name) -> str:
+    if not isinstance(name, str) or not SAFE_NAME.fullmatch(name):
+        shown = repr(name) if len(repr(name)) <= 120 else repr(name)[:117] + "..."
+        raise _err(origin, key, f"expected a name of at most 100 letters, digits, '-', '_' or '.', starting "
+                                f"with a letter or digit (it names the output folder), got {shown}")
+    return name
+
+
 def _err(origin: str, key: str, message: str) -> ScenarioError:
     return ScenarioError(f"{origin}: key '{key}': {message}")
 
@@ -252,6 +265,7 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     for key in ("name", "description", "system"):
         if not isinstance(head.get(key), str) or not head[key].strip():
             raise _err(origin, f"scenario.{key}", "expected a non-empty string")
+    _safe_name(origin, "scenario.name", head["name"])
     system = head["system"]
     system_path = (base_dir / system) if system.endswith(".ssd") else models_dir() / f"{system}.ssd"
     if not system_path.is_file():
@@ -306,9 +320,7 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
         if not isinstance(raw, dict):
             raise _err(origin, key, "expected a table")
         _unknown(origin, key, raw, CASE_KEYS)
-        name = raw.get("name")
-        if not isinstance(name, str) or not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", name or ""):
-            raise _err(origin, f"{key}.name", f"expected a name of letters, digits, '-', '_' or '.', got {name!r}")
+        name = _safe_name(origin, f"{key}.name", raw.get("name"))
         if name in names:
             raise _err(origin, f"{key}.name", f"case '{name}' is defined twice")
         names.add(name)

@@ -12,6 +12,7 @@ rule for component-level bindings), values in the unit the FMU declares.
 """
 from __future__ import annotations
 
+import posixpath
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
@@ -108,6 +109,31 @@ def validate_ssd_bytes(data: bytes, origin: str) -> etree._Element:
     return root
 
 
+def source_problem(source: str) -> str | None:
+    """Why a component ``source`` could reach outside the SSD's folder (or its archive), or None.
+
+    Sources are relative references inside the SSP (``resources/Damper.fmu``): no scheme or drive
+    (``file:``, ``C:``), no absolute path, no backslash, no ``..`` that climbs above the SSD's folder."""
+    if "\\" in source:
+        return "has a backslash (separators must be '/')"
+    if ":" in source:
+        return "has a scheme or drive (only paths relative to the SSD are accepted)"
+    if source.startswith("/"):
+        return "is an absolute path"
+    normal = posixpath.normpath(source)
+    if normal == ".." or normal.startswith("../"):
+        return "climbs out of the SSD's folder with '..'"
+    return None
+
+
+def resolve_source(source: str, folder: Path) -> Path:
+    """The file a component ``source`` names, inside ``folder`` (the SSD's folder or extracted archive)."""
+    why = source_problem(source)
+    if why is not None:
+        raise SystemStructureError(f"component source {source!r} {why}")
+    return Path(folder) / posixpath.normpath(source)
+
+
 def read_ssd(path: str | Path) -> SystemStructure:
     path = Path(path)
     try:
@@ -125,7 +151,12 @@ def read_ssd(path: str | Path) -> SystemStructure:
             ctype = etree.QName(typed).localname if typed is not None else "Real"
             unit = typed.get("unit") if typed is not None else None
             connectors.append(Connector(conn.get("name"), conn.get("kind"), ctype, unit))
-        components.append(Component(comp.get("name"), comp.get("source"), tuple(connectors)))
+        source = comp.get("source")
+        why = source_problem(source) if source is not None else None
+        if why is not None:
+            raise SystemStructureError(f"{path}: component '{comp.get('name')}': source {source!r} {why}; "
+                                       f"refused: FMUs are loaded from inside the SSP or the SSD's folder only")
+        components.append(Component(comp.get("name"), source, tuple(connectors)))
     names = [c.name for c in components]
     dupes = sorted({n for n in names if names.count(n) > 1})
     if dupes:

@@ -424,8 +424,14 @@ class CsvRoad(RoadProfile):
         try:
             with open(path, newline="", encoding="utf-8") as fh:
                 rows = list(csv.reader(fh))
-        except (OSError, UnicodeDecodeError, csv.Error) as exc:
-            raise ValueError(f"csv.file '{name}': cannot read: {exc}") from None
+        except OSError as exc:   # messages name the file, the row and what was expected, never its content
+            raise ValueError(f"csv.file '{name}': cannot read: {exc.strerror or type(exc).__name__}") from None
+        except UnicodeDecodeError:
+            raise ValueError(f"csv.file '{name}': cannot read: not UTF-8 text (expected a CSV file "
+                             "'distance,height')") from None
+        except csv.Error:
+            raise ValueError(f"csv.file '{name}': cannot read: not a valid CSV file (expected "
+                             "'distance,height')") from None
         numbered = [(i + 1, r) for i, r in enumerate(rows) if any(c.strip() for c in r)]
         if not numbered:
             raise ValueError(f"csv.file '{name}': empty file, expected a header row "
@@ -434,8 +440,8 @@ class CsvRoad(RoadProfile):
         columns = [c.strip().lower() for c in header]
         missing = [c for c in ("distance", "height") if c not in columns]
         if missing:
-            raise ValueError(f"csv.file '{name}': row {head_row}: header {header!r} lacks "
-                             f"column(s) {', '.join(missing)} (need distance,height in m)")
+            raise ValueError(f"csv.file '{name}': row {head_row}: the header lacks "
+                             f"column(s) {', '.join(missing)} (expected a header row distance,height, in m)")
         i_d, i_h = columns.index("distance"), columns.index("height")
         distances, heights = [], []
         for row_no, row in numbered[1:]:
@@ -445,11 +451,11 @@ class CsvRoad(RoadProfile):
                 try:
                     v = float(cell)
                 except ValueError:
-                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} {cell!r} is not "
-                                     "a number") from None
+                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} is not "
+                                     "a number (expected a decimal number, m)") from None
                 if not math.isfinite(v):
-                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} {cell!r} is not "
-                                     "finite")
+                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} is not "
+                                     "finite (expected a finite number, m)")
                 values.append(v)
             if distances and values[0] <= distances[-1]:
                 raise ValueError(f"csv.file '{name}': row {row_no}: distance {values[0]!r} m "
