@@ -114,7 +114,7 @@ def summary(result) -> dict:
         stats = result.kpi_stats(name)
         entry = {"name": name,
                  "kpis": {k: _finite(m) for k, (m, s, n) in stats.items()},
-                 "complete": all(r.complete for r in runs)}
+                 "complete": bool(runs) and all(r.complete for r in runs)}
         if comp is not None:
             if comp.baseline is not None:
                 entry["reduction_vs_baseline"] = {k: _finite(v) for k, v in reductions(result, name).items()}
