@@ -288,12 +288,13 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
     scenario = source if isinstance(source, Scenario) else load_scenario(source, overrides)
     if out is not None:
         check_output(Path(out))
-    with interruptible() as stop, (output_lock(Path(out)) if out is not None else contextlib.nullcontext()):
+    with interruptible() as stop:
         system, plans = prepare(scenario, fmu_dir)
         check_parameter_ranges(plans)
-        result = _run_plans(scenario, plans, stop, progress)
-        if out is not None and result.runs:   # interrupted before the first step: nothing to replace the old with
-            write_results(result, Path(out))
+        with output_lock(Path(out)) if out is not None else contextlib.nullcontext():
+            result = _run_plans(scenario, plans, stop, progress)
+            if out is not None and result.runs:   # interrupted before the first step: nothing replaces the old
+                write_results(result, Path(out))
     if result.interrupted:
         raise RunInterrupted(result)
     return result
