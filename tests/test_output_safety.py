@@ -300,8 +300,8 @@ def test_ctrl_c_from_outside_keeps_finished_runs_marks_the_interrupted_one_and_e
     proc.send_signal(signal.SIGINT)
     _interrupted_summary(out, proc.communicate(timeout=300), proc.returncode)
     assert read_csv(out / "passive-0A" / "results.csv")["time"].size == 4001
-    partial = read_csv(out / "passive-0.3A" / "results.csv")["time"].size
-    assert 1 < partial < 4001
+    # the rows recorded before the stop (none if it came while the run was still initializing)
+    assert read_csv(out / "passive-0.3A" / "results.csv")["time"].size < 4001
 
 
 def test_ctrl_c_stops_at_the_next_communication_point(fmu_dir, tmp_path):

@@ -63,11 +63,15 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     names = list(columns)
     data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names]) if len(columns["time"]) \
         else np.empty((0, len(names)))
-    rows = data.tolist()   # Python floats: map(repr) over lists is the fast path to the same text
+    # One %-format per block of rows over Python floats: "%r" is repr(float), the text stays the same, and the
+    # per-value work is left to C (repr itself is most of what remains: ~0.3 us per value).
+    row = ",".join(["%r"] * len(names)) + "\n"
+    block = 2048
     with open(path, "w", encoding="utf-8", newline="\n") as f:
         f.write(",".join(f'"{n}"' for n in names) + "\n")
-        for start in range(0, len(rows), 4096):
-            f.write("".join([",".join(map(repr, row)) + "\n" for row in rows[start:start + 4096]]))
+        for start in range(0, data.shape[0], block):
+            chunk = data[start:start + block]
+            f.write((row * chunk.shape[0]) % tuple(chunk.ravel().tolist()))
 
 
 def write_mat(path: Path, columns: dict[str, np.ndarray], meta: dict) -> None:
