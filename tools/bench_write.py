@@ -2,7 +2,9 @@
 
 Runs the scenario once through ``mrcosim.master.run.run`` (the simulation, timed), then writes its
 results ``--repeat`` times with ``write_results`` (CSV, MAT, plots, summary.json, manifest, the
-move into place), each part timed, and prints the writing share of simulate + write. Beside it, in
+move into place), each part timed, and prints the writing share of simulate + write. Times are
+CPU seconds of this process (time.process_time): on a shared machine wall time mostly measures
+the neighbours. Beside it, in
 the same process on the same data, the CSV formatting as it was before (one ``repr(float(v))`` per
 numpy value) as the baseline of the CSV row. Nothing here is asserted anywhere.
 
@@ -39,19 +41,19 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
 
-    start = time.perf_counter()
+    start = time.process_time()
     result = master_run.run(args.scenario)
-    simulate = time.perf_counter() - start
+    simulate = time.process_time() - start
 
     parts: dict[str, float] = {}
 
     def timed(name, fn):
         def wrapper(*a, **k):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             try:
                 return fn(*a, **k)
             finally:
-                parts[name] = parts.get(name, 0.0) + time.perf_counter() - t0
+                parts[name] = parts.get(name, 0.0) + time.process_time() - t0
         return wrapper
     real = {n: getattr(results, n) for n in ("write_csv", "write_mat", "plot")}
     for name, fn in real.items():
@@ -60,21 +62,21 @@ def main() -> None:
     try:
         writes, before = [], []
         for _ in range(args.repeat):
-            t0 = time.perf_counter()
+            t0 = time.process_time()
             results.write_results(result, folder / "out")
-            writes.append(time.perf_counter() - t0)
-            t0 = time.perf_counter()
+            writes.append(time.process_time() - t0)
+            t0 = time.process_time()
             for run in result.runs:
                 _csv_before(folder / "before.csv", run.columns)
-            before.append(time.perf_counter() - t0)
+            before.append(time.process_time() - t0)
     finally:
         for name, fn in real.items():
             setattr(results, name, fn)
         shutil.rmtree(folder, ignore_errors=True)
     write = min(writes)
     n = args.repeat
-    print(f"scenario {args.scenario}: {len(result.runs)} runs, simulate {simulate:.2f} s")
-    print(f"write_results (best of {n}): {write:.2f} s = {100 * write / (simulate + write):.1f} % of "
+    print(f"scenario {args.scenario}: {len(result.runs)} runs, simulate {simulate:.2f} s CPU")
+    print(f"write_results (best of {n}): {write:.2f} s CPU = {100 * write / (simulate + write):.1f} % of "
           f"simulate + write")
     for name in real:
         print(f"  {name}: {parts.get(name, 0.0) / n:.3f} s per write (mean)")
