@@ -8,25 +8,34 @@ from pathlib import Path
 def cmd_run(args) -> int:
     from ..cli import UserError
     from .cosim import ConfigurationError
-    from .results import table, write_results
+    from .results import table
     from .run import run
-    from .scenario import ScenarioError
+    from .scenario import ScenarioError, load_scenario
     from .ssp import SystemStructureError
     overrides = step_overrides(args)
     if args.print_plan:
         return _print_plan(args.scenario, overrides, args.fmu_dir)
+    from .results import OutputError
+    from .run import RunInterrupted
     source, fmu_dir, extracted = args.scenario, args.fmu_dir, None
+    interrupted = False
     try:
         if str(source).lower().endswith(".ssp"):   # an archive: its system, experiment, bindings and FMUs
             from .bindings import open_ssp
-            from .scenario import load_scenario
             data, ssp_fmus, extracted = open_ssp(source)
-            source = load_scenario(data, overrides, origin=str(args.scenario))
+            scenario = load_scenario(data, overrides, origin=str(args.scenario))
             fmu_dir = fmu_dir or ssp_fmus
-            overrides = []
-        result = run(source, overrides=overrides, fmu_dir=fmu_dir, progress=True)
-    except (ScenarioError, ConfigurationError, SystemStructureError) as exc:
+        else:
+            scenario = load_scenario(source, overrides)
+        out = Path(args.out) if args.out else Path("out") / scenario.name
+        result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True)
+    except (ScenarioError, ConfigurationError, SystemStructureError, OutputError) as exc:
         raise UserError(str(exc)) from None
+    except RunInterrupted as exc:
+        result, interrupted = exc.result, True
+    except KeyboardInterrupt:   # a second Ctrl-C: stopped at once, nothing written
+        print("mrcosim: interrupted; no results written", file=sys.stderr)
+        return 130
     finally:
         if extracted is not None:
             import shutil
@@ -35,13 +44,19 @@ def cmd_run(args) -> int:
         print(f"warning: {warning}", file=sys.stderr)
     for note in result.loop_breaks:
         print(f"note: {note}", file=sys.stderr)
-    out = Path(args.out) if args.out else Path("out") / result.scenario.name
-    written = write_results(result, out)
     print(table(result))
-    print(f"\nwrote {len(written)} files to {out}/ (summary.json, per case results.csv and results.mat, plots)")
+    if result.runs:
+        print(f"\nwrote {2 * len(result.runs) + 3} files to {out}/ (summary.json, per case results.csv and "
+              f"results.mat, plots)")
     failed = [r for r in result.runs if not r.complete]
     for r in failed:
         print(f"error: run '{r.label}' stopped: {r.error} (results up to there are kept)", file=sys.stderr)
+    if interrupted:
+        kept = sum(r.complete for r in result.runs)
+        print(f"mrcosim: interrupted: {kept} finished run(s) kept in {out}/; summary.json marks the interrupted "
+              f"run incomplete" if result.runs else "mrcosim: interrupted before the first run; nothing written",
+              file=sys.stderr)
+        return 130
     return 1 if failed else 0
 
 

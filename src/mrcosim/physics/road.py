@@ -471,8 +471,8 @@ class CsvRoad(RoadProfile):
         columns = [c.strip().lower() for c in header]
         missing = [c for c in ("distance", "height") if c not in columns]
         if missing:
-            raise ValueError(f"csv.file '{name}': row {head_row}: header {header!r} lacks "
-                             f"column(s) {', '.join(missing)} (need distance,height in m)")
+            raise ValueError(f"csv.file '{name}': row {head_row}: the header lacks "
+                             f"column(s) {', '.join(missing)} (expected a header row distance,height, in m)")
         i_d, i_h = columns.index("distance"), columns.index("height")
         distances, heights = [], []
         for row_no, row in numbered[1:]:
@@ -482,11 +482,11 @@ class CsvRoad(RoadProfile):
                 try:
                     v = float(cell)
                 except ValueError:
-                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} {cell!r} is not "
-                                     "a number") from None
+                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} is not "
+                                     "a number (expected a decimal number, m)") from None
                 if not math.isfinite(v):
-                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} {cell!r} is not "
-                                     "finite")
+                    raise ValueError(f"csv.file '{name}': row {row_no}: {col} is not "
+                                     "finite (expected a finite number, m)")
                 values.append(v)
             if distances and values[0] <= distances[-1]:
                 raise ValueError(f"csv.file '{name}': row {row_no}: distance {values[0]!r} m "
