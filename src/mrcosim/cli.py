@@ -74,7 +74,8 @@ def _extensions() -> list:
     from .crosscheck import register as crosscheck
     from .studies.cli import register as studies
     from .exchange.cli import register as exchange
-    return [master, crosscheck, studies, exchange]
+    from .sweep.cli import register as sweep
+    return [master, crosscheck, studies, exchange, sweep]
 
 
 def main(argv=None) -> int:

@@ -19,7 +19,11 @@ def cmd_run(args) -> int:
         overrides.append(f"experiment.step={args.step!r}")
         overrides.append(f"experiment.output_interval={args.step!r}")
     try:
-        result = run(args.scenario, overrides=overrides, fmu_dir=args.fmu_dir, progress=True)
+        if getattr(args, "jobs", 1) == 1:
+            result = run(args.scenario, overrides=overrides, fmu_dir=args.fmu_dir, progress=True)
+        else:   # the cases x seeds on the sweep engine (same results, same order)
+            from ..sweep.cli import run_on_engine
+            result = run_on_engine(args, overrides)
     except (ScenarioError, ConfigurationError, SystemStructureError) as exc:
         raise UserError(str(exc)) from None
     for warning in result.warnings:
@@ -92,6 +96,8 @@ def register(sub) -> None:
                    help="override a scenario key, e.g. components.Road.parameters.seed=3 or "
                         "cases.fuzzy.components.Controller.parameters.i_max=0.25")
     p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
+    from ..sweep.cli import add_jobs_argument
+    add_jobs_argument(p)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("converge", help="KPI error of the master vs the monolithic reference, per step and coupling")
     p.add_argument("scenario", help="scenario TOML file (the quarter-car loop)")

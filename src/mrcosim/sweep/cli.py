@@ -1,0 +1,116 @@
+"""``mrcosim sweep``, ``mrcosim tune`` and ``mrcosim run --jobs``: studies on the engine (docs/sweeps.md)."""
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+EXIT_INTERRUPTED = 130   # the shell's code for a Ctrl-C
+
+
+def _positive_int(text: str) -> int:
+    import argparse
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return n
+
+
+def add_jobs_argument(p) -> None:
+    p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
+                   help="run the cases x seeds as N worker processes on the sweep engine (default: one per "
+                        "core; 1 = in this process); results and files are the same as a sequential run")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on an existing Dask cluster (tcp://host:8786; default $DASK_SCHEDULER_ADDRESS)")
+
+
+def run_on_engine(args, overrides):
+    """``mrcosim run`` through the engine: same Result as master.run.run."""
+    from ..cli import UserError
+    from ..master.scenario import load_scenario
+    from .engine import default_workers
+    from .runs import run_parallel
+    scenario = load_scenario(args.scenario, overrides)
+    try:
+        return run_parallel(scenario, jobs=args.jobs or default_workers(), scheduler=args.scheduler,
+                            fmu_dir=args.fmu_dir, progress=True)
+    except RuntimeError as exc:   # a run the engine lost (workers died more often than the retries)
+        raise UserError(str(exc)) from None
+    except KeyboardInterrupt:
+        print("interrupted: nothing written", file=sys.stderr)
+        raise SystemExit(EXIT_INTERRUPTED) from None
+
+
+def cmd_sweep(args) -> int:
+    from ..cli import UserError
+    from ..master.cosim import ConfigurationError
+    from ..master.ssp import SystemStructureError
+    from .definition import SweepError, load_sweep
+    from .study import run_sweep
+    try:
+        sweep = load_sweep(args.sweep)
+    except (SweepError, ConfigurationError, SystemStructureError) as exc:
+        raise UserError(str(exc)) from None
+    out = Path(args.out) if args.out else Path("out") / "sweeps" / Path(args.sweep).stem
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)   # noqa: E731
+    outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, series=args.series,
+                        fmu_dir=args.fmu_dir, log=log)
+    failed = [r for r in outcome.rows if r["status"] != "ok"]
+    print(f"{len(outcome.rows)} of {len(sweep.points())} points in {out}/ (points.parquet, points.csv, "
+          f"sweep.json, plots/): {outcome.ran} run now, {outcome.skipped} from before, {len(failed)} not ok; "
+          f"{outcome.wall_time:.1f} s")
+    for r in failed[:10]:
+        print(f"  point {r['index']} ({r['case']}, seed {r['seed']}): {r['status']}: {r['error']}", file=sys.stderr)
+    if outcome.interrupted:
+        print("interrupted: the finished points are kept; the same command resumes", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    return 1 if failed else 0
+
+
+def cmd_tune(args) -> int:
+    from ..cli import UserError
+    from ..master.cosim import ConfigurationError
+    from ..master.ssp import SystemStructureError
+    from .definition import SweepError
+    from .tune import format_report, load_tune, tune
+    try:
+        spec = load_tune(args.tune, fmu_dir=args.fmu_dir)
+    except (SweepError, ConfigurationError, SystemStructureError) as exc:
+        raise UserError(str(exc)) from None
+    out = Path(args.out) if args.out else Path("out") / "tune" / Path(args.tune).stem
+    log = lambda msg: print(msg, file=sys.stderr, flush=True)   # noqa: E731
+    try:
+        doc = tune(spec, out, workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir, log=log)
+    except SweepError as exc:
+        raise UserError(str(exc)) from None
+    except KeyboardInterrupt:
+        print(f"interrupted: the finished points are kept in {out}/points; the same command resumes",
+              file=sys.stderr)
+        return EXIT_INTERRUPTED
+    print(format_report(doc))
+    print(f"\nwrote {out / 'tune.json'}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("sweep", help="run a sweep (grid, quasi-random sample, road seeds) on Dask")
+    p.add_argument("sweep", help="sweep TOML file (docs/sweeps.md)")
+    p.add_argument("--out", help="output folder (default out/sweeps/<sweep file name>)")
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="local worker processes (default: one per core; 1 = in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="existing Dask scheduler, e.g. tcp://host:8786 (default $DASK_SCHEDULER_ADDRESS)")
+    p.add_argument("--series", action="store_true", help="also write each point's time series (series/*.csv)")
+    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
+    p.set_defaults(func=cmd_sweep)
+    p = sub.add_parser("tune", help="tune parameters (grid, then bounded Nelder-Mead) on training road seeds, "
+                                    "report on held-out seeds")
+    p.add_argument("tune", help="tune TOML file (docs/sweeps.md)")
+    p.add_argument("--out", help="output folder (default out/tune/<tune file name>)")
+    p.add_argument("--workers", type=_positive_int, metavar="N",
+                   help="local worker processes (default: one per core; 1 = in this process)")
+    p.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler (default $DASK_SCHEDULER_ADDRESS)")
+    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
+    p.set_defaults(func=cmd_tune)
