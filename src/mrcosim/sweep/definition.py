@@ -20,9 +20,12 @@
     seed = 1
     ranges = { "components.Vehicle.parameters.ks" = [40000.0, 80000.0] }
 
-Keys are the scenario keys ``mrcosim run --set`` takes. A ``components.X...``
-key is applied to each case of the point (``cases.NAME.components.X...``), so
-it overrides a value the case sets itself (with ``--set``, a case's own value
+Keys are the scenario keys ``mrcosim run --set`` takes, except that a
+parameter name is one key even with dots in it
+(``components.Controller.parameters.fuzzy.k_velocity`` is the variable
+``fuzzy.k_velocity``; ``--set`` needs it quoted). A ``components.X...`` key
+(axis or fixed) is applied to each case (``cases.NAME.components.X...``), so it
+overrides a value the case sets itself (with ``--set``, a case's own value
 would shadow it). Every point is case x seed x grid x sample, in that nesting
 with the seed innermost. Every key and every value is checked against the
 scenario and the FMUs (variable exists, type, unit) before anything runs;
@@ -34,6 +37,7 @@ import dataclasses
 import itertools
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -180,7 +184,12 @@ def parse_sweep(data: dict, origin: str, base_dir: Path, path: Path | None = Non
         if not _scalar(value) and not (isinstance(value, list) and all(_scalar(v) for v in value)):
             raise _err(origin, f"sweep.set.{key}", f"expected a number, a string or a list of them, got {value!r}")
     try:
-        scenario = load_scenario(scenario_path, [f"{k}={_literal_or_list(v)}" for k, v in fixed.items()])
+        names = [c.name for c in load_scenario(scenario_path).cases]
+        overrides = []
+        for k, v in fixed.items():   # components.* for every case, as an axis would be
+            targets = [f"cases.{n}.{k}" for n in names] if k.startswith("components.") else [k]
+            overrides += [f"{set_path(t)}={_literal_or_list(v)}" for t in targets]
+        scenario = load_scenario(scenario_path, overrides)
     except ScenarioError as exc:
         raise SweepError(f"{origin}: key 'sweep.scenario' ({scenario_path}): {exc}") from None
 
@@ -265,12 +274,25 @@ def _sample(origin, sample, taken: set) -> dict:
     return {"method": method, "n": n, "seed": seed, "ranges": out}
 
 
+_PARAMETER_KEY = re.compile(r'^((?:cases\.[^."]+\.)?components\.[^."]+\.parameters)\.([^"].*)$')
+
+
+def set_path(key: str) -> str:
+    """The --set path of a key: a parameter's name is one key even with dots in it.
+
+    ``components.Controller.parameters.fuzzy.k_velocity`` names the variable ``fuzzy.k_velocity``
+    (a parameters table is flat), so it becomes ``...parameters."fuzzy.k_velocity"``; an
+    already quoted name is left as it is."""
+    m = _PARAMETER_KEY.match(key)
+    return f'{m.group(1)}."{m.group(2)}"' if m and "." in m.group(2) else key
+
+
 def point_overrides(sweep: Sweep, point: SweepPoint) -> list[str]:
     """The --set strings that make the point (components.* keys addressed to the point's case)."""
     out = []
     for key, value in point.axes.items():
         target = f"cases.{point.case}.{key}" if key.startswith("components.") else key
-        out.append(f"{target}={toml_literal(value)}")
+        out.append(f"{set_path(target)}={toml_literal(value)}")
     return out
 
 
@@ -311,7 +333,19 @@ def validate(sweep: Sweep, origin: str, fmu_dir=None) -> None:
                 scenario = point_scenario(sweep, point)
                 prepare(scenario, fmu_dir)
             except (ScenarioError, ConfigurationError, SystemStructureError) as exc:
-                if not where:   # the first values of every axis: name the axis the message is about
+                if not where:   # the first values of every axis: find the axis that fails on its own
                     where = next((f"sweep.{'grid' if k in sweep.grid else 'sample.ranges'}.{k}" for k in axes
-                                  if k.rsplit(".", 1)[-1] in str(exc)), "sweep")
+                                  if _fails(sweep, SweepPoint(0, case, sweep.seeds[0], {k: axes[k]}), fmu_dir)),
+                                 "sweep")
                 raise SweepError(f"{origin}: key '{where}': {exc}") from None
+
+
+def _fails(sweep: Sweep, point: SweepPoint, fmu_dir) -> bool:
+    from ..master.cosim import ConfigurationError
+    from ..master.run import prepare
+    from ..master.ssp import SystemStructureError
+    try:
+        prepare(point_scenario(sweep, point), fmu_dir)
+    except (ScenarioError, ConfigurationError, SystemStructureError):
+        return True
+    return False

@@ -253,9 +253,9 @@ def plot_sweep(sweep: Sweep, rows: list[dict], out: Path) -> list[Path]:
     folder = out / "plots"
     folder.mkdir(parents=True, exist_ok=True)
     written = []
-    kpis = [k for k in KPI_UNITS if any(k in r for r in rows)]
+    kpis = [k for k in KPI_UNITS if any(k in r and r["status"] == STATUS_OK for r in rows)]
     numeric_axes = [a for a in sweep.axes
-                    if all(isinstance(r.get(a), (int, float)) for r in rows)]
+                    if all(isinstance(r.get(a), (int, float)) for r in rows)] if kpis else []
     for axis in numeric_axes:
         pos = 1 + sweep.axes.index(axis)   # a design is (case, *axis values)
         cols = 5
