@@ -81,6 +81,7 @@ if str(ROOT / "src") not in sys.path:
 from mrcosim import metrics  # noqa: E402
 from mrcosim.physics import control, damper as damper_module, road as road_module, vehicle  # noqa: E402
 from mrcosim.physics.params import load_parameter_set  # noqa: E402
+from mrcosim.sweep.tune import grid_then_nelder_mead  # noqa: E402
 
 TUNING_SEED = 1
 """The one road seed the factors are tuned on."""
@@ -349,11 +350,16 @@ def _log_bounds(grid: dict, n: int) -> list[tuple[float, float]]:
     return [(math.log(min(v) / 2), math.log(max(v))) for v in list(grid.values())[:n]]
 
 
-def _polish(fun, x0, log, label, bounds=None):
-    from scipy.optimize import minimize
-    res = minimize(fun, np.asarray(x0, float), method="Nelder-Mead", bounds=bounds, options=dict(NM_OPTIONS))
-    log(f"   Nelder-Mead ({label}): {res.nfev} evaluations, J {res.fun:.5f} (from {fun(np.asarray(x0)):.5f})")
-    return res.x
+def _search(f: Counter, cands: list[dict], encode, decode, bounds, log, label: str):
+    """The product's search (mrcosim.sweep.tune.grid_then_nelder_mead) on this tool's fast loop.
+
+    Same grid minimum (first on ties) and the same Nelder-Mead iterates as
+    scipy's default start: ``mrcosim tune`` runs this search on the FMUs."""
+    res = grid_then_nelder_mead(lambda batch: [f(c) for c in batch], cands, encode, decode, bounds,
+                                dict(NM_OPTIONS))
+    log(f"   {label} grid ({len(cands)} points): best J {res.grid_value:.5f}; Nelder-Mead: {res.nm_evaluations} "
+        f"evaluations, J {res.value:.5f}")
+    return res
 
 
 def tune(f: Counter, log=print) -> dict:
@@ -361,18 +367,19 @@ def tune(f: Counter, log=print) -> dict:
     t0 = time.perf_counter()
     g = GRID["fuzzy"]
     cands = [fuzzy_params(kv, ka, gn, FUZZY_READING, rule) for kv, ka, gn, rule in itertools.product(*g.values())]
-    best = min(cands, key=f)
-    rule = best["fuzzy.rule_pb_pb"]
-    log(f"   fuzzy grid ({len(cands)} points): best J {f(best):.5f} at k_velocity {best['fuzzy.k_velocity']:g}, "
-        f"k_acceleration {best['fuzzy.k_acceleration']:g}, gain {best['fuzzy.output_gain']:g}, 'L' read as {rule}")
 
-    def fz(x):
+    def fz_encode(c):
+        return np.log([abs(c["fuzzy.k_velocity"]), abs(c["fuzzy.k_acceleration"]), c["fuzzy.output_gain"]])
+
+    def fz_decode(x, best):
         kv, ka, gn = np.exp(x)
-        return f(fuzzy_params(round(kv, 4), round(ka, 4), round(gn, 5), FUZZY_READING, rule))
-    x = _polish(fz, np.log([abs(best["fuzzy.k_velocity"]), abs(best["fuzzy.k_acceleration"]),
-                            best["fuzzy.output_gain"]]), log, "fuzzy, log factors", _log_bounds(g, 3))
-    kv, ka, gn = np.exp(x)
-    fuzzy = fuzzy_params(round(kv, 4), round(ka, 4), round(gn, 5), FUZZY_READING, rule)
+        return fuzzy_params(round(kv, 4), round(ka, 4), round(gn, 5), FUZZY_READING, best["fuzzy.rule_pb_pb"])
+    res = _search(f, cands, fz_encode, fz_decode, _log_bounds(g, 3), log, "fuzzy, log factors")
+    best = res.grid_best
+    rule = best["fuzzy.rule_pb_pb"]
+    log(f"   fuzzy grid best at k_velocity {best['fuzzy.k_velocity']:g}, k_acceleration "
+        f"{best['fuzzy.k_acceleration']:g}, gain {best['fuzzy.output_gain']:g}, 'L' read as {rule}")
+    fuzzy = res.best
     other = "S" if rule == "H" else "H"
     alt = dict(fuzzy, **{"fuzzy.rule_pb_pb": other})
     log(f"   fuzzy tuned: J {f(fuzzy):.5f}  {fmt(f.kpis(fuzzy))}")
@@ -381,22 +388,23 @@ def tune(f: Counter, log=print) -> dict:
     g = GRID["improved_fuzzy"]
     cands = [improved_params(fuzzy, kv, ka, lo, hi, KC_READING)
              for lo, hi, kv, ka in itertools.product(*g.values()) if hi > lo]
-    best = min(cands, key=f)
-    log(f"   improved grid ({len(cands)} points): best J {f(best):.5f} at kc [{best['improved_fuzzy.kc_min']:g}, "
-        f"{best['improved_fuzzy.kc_max']:g}], Kc factors {best['improved_fuzzy.k_velocity']:g} s/m, "
-        f"{best['improved_fuzzy.k_acceleration']:g} s2/m")
 
-    def make_improved(x):
+    def make_improved(x, _best=None):
         lo, width, lkv, lka = x
         lo, hi = round(max(lo, 0.0), 4), round(max(lo, 0.0) + abs(width), 4)
         return improved_params(fuzzy, round(math.exp(lkv), 4), round(math.exp(lka), 4), lo, hi, KC_READING)
 
-    x0 = [best["improved_fuzzy.kc_min"], best["improved_fuzzy.kc_max"] - best["improved_fuzzy.kc_min"],
-          math.log(abs(best["improved_fuzzy.k_velocity"])), math.log(abs(best["improved_fuzzy.k_acceleration"]))]
+    def im_encode(c):
+        return [c["improved_fuzzy.kc_min"], c["improved_fuzzy.kc_max"] - c["improved_fuzzy.kc_min"],
+                math.log(abs(c["improved_fuzzy.k_velocity"])), math.log(abs(c["improved_fuzzy.k_acceleration"]))]
+
     bounds = [(0.0, max(g["kc_min"])), (0.05, 2 * max(g["kc_max"]))] + _log_bounds(
         {"kv": g["kc_k_velocity"], "ka": g["kc_k_acceleration"]}, 2)
-    improved = make_improved(_polish(lambda x: f(make_improved(x)), x0, log, "improved, Kc range and factors",
-                                     bounds))
+    res = _search(f, cands, im_encode, make_improved, bounds, log, "improved, Kc range and factors")
+    best = res.grid_best
+    log(f"   improved grid best at kc [{best['improved_fuzzy.kc_min']:g}, {best['improved_fuzzy.kc_max']:g}], "
+        f"Kc factors {best['improved_fuzzy.k_velocity']:g} s/m, {best['improved_fuzzy.k_acceleration']:g} s2/m")
+    improved = res.best
     log(f"   improved tuned: J {f(improved):.5f}  {fmt(f.kpis(improved))}")
     log(f"   tuning: {f.calls} distinct runs in {time.perf_counter() - t0:.0f} s")
     return {"fuzzy": fuzzy, "improved_fuzzy": improved}

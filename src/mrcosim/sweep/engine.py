@@ -53,6 +53,7 @@ class Engine:
         self.client = client
         self._own_client = client is None
         self._cluster = None
+        self._shared: dict[str, object] = {}   # bundle digest -> its scattered future
 
     @property
     def in_process(self) -> bool:
@@ -84,6 +85,9 @@ class Engine:
         self.close()
 
     def close(self) -> None:
+        if self._shared and self.client is not None:
+            self.client.cancel(list(self._shared.values()))
+        self._shared.clear()
         if self._own_client and self.client is not None:
             self.client.close()
             self.client = None
@@ -105,7 +109,9 @@ class Engine:
             return
         from distributed import as_completed
         client = self.client
-        shared = client.scatter(bundle, broadcast=True)
+        shared = self._shared.get(bundle.digest)
+        if shared is None:   # once per engine: tune calls map once per Nelder-Mead candidate
+            shared = self._shared[bundle.digest] = client.scatter(bundle, broadcast=True, hash=False)
         batch = uuid.uuid4().hex[:8]   # task keys unique per call: equal points may come twice
         futures = client.map(run_point, tasks, bundle=shared,
                              key=[f"mrcosim-point-{t.key}-{batch}-{i}" for i, t in enumerate(tasks)],
@@ -128,5 +134,3 @@ class Engine:
         except BaseException:
             client.cancel(futures)
             raise
-        finally:
-            client.cancel(shared)

@@ -19,6 +19,7 @@ Tune file::
     [tune.parameters]                   # scenario keys; grid required, bounds make it continuous
     "components.Controller.parameters.fuzzy.k_velocity" = { grid = [-2.0, -8.0], bounds = [-128.0, -1.0], scale = "log" }
     "components.Controller.parameters.fuzzy.rule_pb_pb" = { grid = ["H", "S"] }
+    # per parameter also: digits = 4 (decimals to round to; default [tune.nelder_mead] digits)
 
     [tune.nelder_mead]                  # optional
     maxfev = 60
@@ -63,7 +64,7 @@ from .study import Store, bundle_for, record_of, write_atomic, make_tasks  # noq
 TUNE_KEYS = {"scenario", "case", "baseline", "train_seeds", "test_seeds", "set", "train_set", "objective",
              "parameters", "nelder_mead"}
 OBJECTIVE_KEYS = {"kpi", "limits", "penalty"}
-PARAMETER_KEYS = {"grid", "bounds", "scale"}
+PARAMETER_KEYS = {"grid", "bounds", "scale", "digits"}
 NM_KEYS = {"maxfev", "xatol", "fatol", "digits"}
 DEFAULT_OBJECTIVE = {"kpi": "rms_body_acceleration_wk",
                      "limits": ["rms_suspension_deflection", "rms_tyre_deflection"], "penalty": 10.0}
@@ -164,6 +165,7 @@ class Parameter:
     grid: list
     bounds: tuple[float, float] | None
     log: bool
+    digits: int | None = None   # decimals the search rounds this value to (None: the tune's default)
 
     def encode(self, value: float) -> float:
         return math.log(abs(value)) if self.log else float(value)
@@ -293,7 +295,10 @@ def load_tune(path: str | Path, fmu_dir=None) -> TuneSpec:
             values = list(grid) + list(bounds or [])
             if any(isinstance(v, str) for v in values) or not (all(v > 0 for v in values) or all(v < 0 for v in values)):
                 raise _err(origin, f"{where}.scale", "log scale needs grid values and bounds of one sign, none zero")
-        params.append(Parameter(key, list(grid), bounds, scale == "log"))
+        pd = spec.get("digits")
+        if pd is not None and (isinstance(pd, bool) or not isinstance(pd, int) or pd < 0):
+            raise _err(origin, f"{where}.digits", f"expected an integer >= 0 (decimals), got {pd!r}")
+        params.append(Parameter(key, list(grid), bounds, scale == "log", pd))
 
     base_dir = path.parent
 
@@ -397,8 +402,9 @@ def tune(spec: TuneSpec, out: Path, *, workers: int | None = None, scheduler: st
     store = Store(out)
     digits = spec.digits
 
-    def rounded(v):
-        return round(v, digits) if digits is not None and isinstance(v, float) else v
+    def rounded(v, p):
+        d = p.digits if p.digits is not None else digits
+        return round(v, d) if d is not None else v
 
     names = [p.key for p in spec.parameters]
     cont = [p for p in spec.parameters if p.bounds is not None]
@@ -409,7 +415,7 @@ def tune(spec: TuneSpec, out: Path, *, workers: int | None = None, scheduler: st
     def decode(x, base):
         c = dict(base)
         for p, xi in zip(cont, x):
-            c[p.key] = rounded(p.decode(float(xi)))
+            c[p.key] = rounded(p.decode(float(xi)), p)
         return c
 
     with Engine(workers, scheduler, client=client) as engine:
