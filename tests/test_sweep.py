@@ -390,3 +390,14 @@ def test_run_jobs_result_equals_sequential_run_in_order(dask_client, fmu_dir):
 
 def test_sweep_error_class_is_a_value_error():
     assert issubclass(SweepError, ValueError)
+
+
+@pytest.mark.parametrize("path", sorted((REPO / "scenarios" / "sweeps").glob("*.toml")), ids=lambda p: p.name)
+def test_shipped_sweep_and_tune_files_load(path, fmu_dir):
+    from mrcosim.sweep.tune import load_tune
+    if path.name.startswith("tune-"):
+        spec = load_tune(path, fmu_dir=fmu_dir)
+        assert spec.parameters and not set(spec.train_seeds) & set(spec.test_seeds)
+    else:
+        sweep = load_sweep(path, fmu_dir=fmu_dir)
+        assert len(sweep.points()) >= 2

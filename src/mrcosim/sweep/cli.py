@@ -50,7 +50,7 @@ def cmd_sweep(args) -> int:
     from .definition import SweepError, load_sweep
     from .study import run_sweep
     try:
-        sweep = load_sweep(args.sweep)
+        sweep = load_sweep(args.sweep, fmu_dir=args.fmu_dir)
     except (SweepError, ConfigurationError, SystemStructureError) as exc:
         raise UserError(str(exc)) from None
     out = Path(args.out) if args.out else Path("out") / "sweeps" / Path(args.sweep).stem

@@ -143,7 +143,7 @@ def _check_axis_key(origin, where, key) -> None:
                                   f"or cases.NAME.…")
 
 
-def load_sweep(path: str | Path) -> Sweep:
+def load_sweep(path: str | Path, fmu_dir=None) -> Sweep:
     """Read and validate a sweep file (its scenario and every axis value included)."""
     path = Path(path)
     origin = str(path)
@@ -155,7 +155,7 @@ def load_sweep(path: str | Path) -> Sweep:
         raise SweepError(f"cannot read sweep file {path}: {exc.strerror}") from None
     except tomllib.TOMLDecodeError as exc:
         raise SweepError(f"{path}: not valid TOML: {exc}") from None
-    return parse_sweep(data, origin, path.parent, path)
+    return parse_sweep(data, origin, path.parent, path, fmu_dir=fmu_dir)
 
 
 def parse_sweep(data: dict, origin: str, base_dir: Path, path: Path | None = None, *,

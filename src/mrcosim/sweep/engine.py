@@ -44,12 +44,13 @@ class Engine:
     """Context manager around the chosen way of running points (see the module docstring)."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *, client=None,
-                 retries: int = DEFAULT_RETRIES):
+                 retries: int = DEFAULT_RETRIES, cluster: bool = False):
         self.scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
         self.workers = int(workers) if workers else default_workers()
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers!r}")
         self.retries = retries
+        self.force_cluster = cluster   # a LocalCluster even for one worker (benchmarks of the engine itself)
         self.client = client
         self._own_client = client is None
         self._cluster = None
@@ -57,7 +58,7 @@ class Engine:
 
     @property
     def in_process(self) -> bool:
-        return self.client is None and self.scheduler is None and self.workers == 1
+        return self.client is None and self.scheduler is None and self.workers == 1 and not self.force_cluster
 
     def describe(self) -> str:
         if self.in_process:

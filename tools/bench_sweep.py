@@ -1,0 +1,181 @@
+#!/usr/bin/env python3
+"""Parallel efficiency and overhead of the sweep engine (docs/sweeps.md).
+
+    .venv/bin/python tools/bench_sweep.py [--points 8] [--stop-time 2.0] [--tune]
+
+The same K points (paper-table4 'fuzzy', one road seed, K body masses) run
+three ways, in this process:
+
+* serial: ``point.run_point`` called K times in this process (no Dask);
+* a LocalCluster of 1 worker process, then of 2, through ``Engine.map``.
+  Each cluster is started and warmed first (one point per worker, so the
+  bundle is on disk and the FMU code imported there): start-up is reported
+  on its own, not mixed into the per-point figures.
+
+Parallel efficiency = serial time / (N x parallel time), goal >= 0.9 per
+core for points of >= 0.5 s. Engine overhead per point = (1-worker time -
+serial time) / K: what scheduling, serialization and the result's trip
+back cost. Points per hour = 3600 x K / (2-worker time). The machine's load
+average is printed beside: on a shared machine other processes take cores
+too, and the efficiency is then bounded by what the machine gave us.
+
+``--tune``: the same skyhook-gain search (grid of 4, bounded Nelder-Mead, 12
+evaluations, 10 s of road seed 1) with ``mrcosim tune``'s engine on 2
+workers and with tools/tune_controllers.py's fast loop in this process.
+Nothing is asserted; figures are printed (and written with --json).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "src"))
+sys.path.insert(0, str(ROOT / "tools"))
+
+SCENARIO = ROOT / "scenarios" / "paper-table4.toml"
+
+
+def make_sweep(tmp: Path, k: int, stop_time: float):
+    from mrcosim.sweep.definition import load_sweep
+    masses = [350.0 + 10.0 * i for i in range(k + 4)]   # 4 more for the warm-up points
+    path = tmp / "bench.toml"
+    path.write_text(f"""[sweep]
+scenario = "{SCENARIO}"
+cases = ["fuzzy"]
+seeds = [2]
+[sweep.set]
+"experiment.stop_time" = {stop_time!r}
+"experiment.warmup" = {min(1.0, stop_time / 4)!r}
+[sweep.grid]
+"components.Vehicle.parameters.ms" = {masses!r}
+""")
+    return load_sweep(path)
+
+
+def timed_map(engine, tasks, bundle) -> tuple[float, list[dict]]:
+    results = []
+    t = time.perf_counter()
+    engine.map(tasks, bundle, lambda task, r: results.append(r))
+    return time.perf_counter() - t, results
+
+
+def _rss() -> int:
+    import psutil
+    return psutil.Process().memory_info().rss
+
+
+def bench_engine(k: int, stop_time: float) -> dict:
+    import tempfile
+    from mrcosim.sweep.engine import Engine
+    from mrcosim.sweep.point import run_point
+    from mrcosim.sweep.study import bundle_for, make_tasks
+    tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
+    sweep = make_sweep(tmp, k, stop_time)
+    bundle, system_file = bundle_for(sweep.scenario)
+    tasks = [t for _, t in make_tasks(sweep, bundle, system_file, False)]
+    warm, work = tasks[:4], tasks[4:]
+    run_point(warm[0], bundle)                     # this process warm too
+    t = time.perf_counter()
+    serial = [run_point(task, bundle) for task in work]
+    serial_s = time.perf_counter() - t
+    kpis = [r["kpis"] for r in serial]
+    out = {"points": k, "stop_time": stop_time, "serial_s": serial_s, "point_s": serial_s / k,
+           "load_before": os.getloadavg()[0]}
+    for n in (1, 2):
+        t = time.perf_counter()
+        with Engine(workers=n, cluster=True) as engine:
+            start_s = time.perf_counter() - t
+            timed_map(engine, warm[:1] if n == 1 else warm[1:1 + n], bundle)
+            par_s, results = timed_map(engine, work, bundle)
+            rss = engine.client.run(_rss)
+        by_key = {r["key"]: r["kpis"] for r in results}
+        identical = [by_key[task.key] for task in work] == kpis
+        out[f"workers_{n}"] = {"startup_s": start_s, "time_s": par_s, "efficiency": serial_s / (n * par_s),
+                               "kpis_identical_to_serial": identical, "load": os.getloadavg()[0],
+                               "worker_rss_mb": sorted(v / 2**20 for v in rss.values())}
+    out["overhead_per_point_s"] = (out["workers_1"]["time_s"] - serial_s) / k
+    out["points_per_hour_2_workers"] = 3600.0 * k / out["workers_2"]["time_s"]
+    return out
+
+
+def bench_tune() -> dict:
+    """The same search with the product's engine (2 workers) and with the tool's fast loop."""
+    import math
+    import tempfile
+    import tune_controllers as tc
+    from mrcosim.sweep.tune import grid_then_nelder_mead, load_tune, objective, tune
+    tmp = Path(tempfile.mkdtemp(prefix="bench_tune_"))
+    key = "components.Controller.parameters.skyhook.c_sky"
+    path = tmp / "tune.toml"
+    path.write_text(f"""[tune]
+scenario = "{SCENARIO}"
+case = "fuzzy"
+baseline = "passive"
+train_seeds = [1]
+test_seeds = [2]
+[tune.parameters]
+"components.Controller.parameters.variant" = {{ grid = ["skyhook_continuous"] }}
+"{key}" = {{ grid = [1000.0, 2000.0, 4000.0, 6000.0], bounds = [500.0, 8000.0], scale = "log", digits = 1 }}
+[tune.nelder_mead]
+maxfev = 12
+""")
+    spec = load_tune(path)
+    t = time.perf_counter()
+    doc = tune(spec, tmp / "out", workers=2, progress=False, log=lambda m: None)
+    product_s = time.perf_counter() - t
+    loop = tc.Loop()
+    t = time.perf_counter()
+    passive = loop.run(None, 1, stop_time=10.0)
+
+    def evaluate(cands):
+        return [objective(loop.run({"variant": "skyhook_continuous", "skyhook.c_sky": c[key]}, 1, stop_time=10.0),
+                          passive) for c in cands]
+    res = grid_then_nelder_mead(evaluate, [{key: v} for v in (1000.0, 2000.0, 4000.0, 6000.0)],
+                                lambda c: [math.log(c[key])],
+                                lambda x, b: {key: round(math.exp(float(x[0])), 1)},
+                                [(math.log(500.0), math.log(8000.0))], {"maxfev": 12, "xatol": 1e-3, "fatol": 1e-5})
+    fast_s = time.perf_counter() - t
+    return {"product": {"wall_s": product_s, "search_s": doc["search_wall_time"], "tuned": doc["tuned"][key],
+                        "J_train": doc["J_train"], "candidates": doc["candidates"], "points": doc["points_run"],
+                        "J_test_tuned": doc["report"]["test"]["tuned"]["J"][0]},
+            "fast_loop": {"wall_s": fast_s, "tuned": res.best[key], "J_train": res.value,
+                          "candidates": len(res.history)}}
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--points", type=int, default=8)
+    ap.add_argument("--stop-time", type=float, default=2.0, help="s of simulated time per point")
+    ap.add_argument("--tune", action="store_true", help="also compare a tune with the tool's fast loop")
+    ap.add_argument("--json", type=Path)
+    args = ap.parse_args(argv)
+    res = {"engine": bench_engine(args.points, args.stop_time)}
+    e = res["engine"]
+    print(f"{e['points']} points of {e['stop_time']:g} s simulated, {e['point_s']:.2f} s each serially "
+          f"(load average {e['load_before']:.1f} on {os.cpu_count()} cores)")
+    for n in (1, 2):
+        w = e[f"workers_{n}"]
+        print(f"  {n} worker(s): {w['time_s']:.2f} s (start-up {w['startup_s']:.1f} s), efficiency "
+              f"{w['efficiency']:.3f}, KPIs identical to serial: {w['kpis_identical_to_serial']} "
+              f"(load {w['load']:.1f}); worker memory (RSS) {', '.join(f'{m:.0f}' for m in w['worker_rss_mb'])} MB")
+    print(f"  engine overhead per point: {1e3 * e['overhead_per_point_s']:.0f} ms; "
+          f"points per hour on 2 workers: {e['points_per_hour_2_workers']:.0f}")
+    if args.tune:
+        res["tune"] = bench_tune()
+        p, f = res["tune"]["product"], res["tune"]["fast_loop"]
+        print(f"tune (skyhook c_sky, grid 4 + Nelder-Mead 12, 10 s of seed 1): product on 2 workers "
+              f"{p['wall_s']:.0f} s (search {p['search_s']:.0f} s, c_sky {p['tuned']:g}, J {p['J_train']:.4f}); "
+              f"fast loop in-process {f['wall_s']:.1f} s (c_sky {f['tuned']:g}, J {f['J_train']:.4f}); "
+              f"ratio {p['search_s'] / f['wall_s']:.1f}")
+    if args.json:
+        args.json.write_text(json.dumps(res, indent=1) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
