@@ -37,6 +37,15 @@ MEASURED by ``validate`` (KPIs within 3.4e-4 relative of the reference; the
 numbers are in docs/paper-reproduction.md). Cost: about 0.2-0.5 s per 10 s run
 (the reference: 12-19 s).
 
+Why the fast loop stays beside ``mrcosim tune``: the search itself is the
+product's (``mrcosim.sweep.tune.grid_then_nelder_mead``, the same grid order
+and Nelder-Mead iterates as before, so the shipped tuned sets reproduce), but
+one 10 s run through the FMUs costs 11-15 times the fast loop here (measured
+0.52-0.73 s vs 7.9-8.2 s, docs/sweeps.md), more than the 2 cores can make up.
+``mrcosim tune scenarios/sweeps/tune-fuzzy.toml`` runs the same fuzzy search on
+the FMUs; once the native C FMUs land, compare again (tools/bench_sweep.py
+--tune) and retire this loop if the product is within 2x of it.
+
 TUNING (method, also in models/controller-*.toml provenance)
 ------------------------------------------------------------
 Seed: road seed ``TUNING_SEED`` = 1 only, a ``TUNING_STOP_TIME`` = 60 s record

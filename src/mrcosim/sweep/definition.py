@@ -143,18 +143,23 @@ def _check_axis_key(origin, where, key) -> None:
                                   f"or cases.NAME.…")
 
 
+def read_toml(path: Path, what: str) -> dict:
+    """A study file's TOML; a missing, unreadable or invalid file is one SweepError naming it."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SweepError(f"{what} file {path} not found") from None
+    except OSError as exc:
+        raise SweepError(f"cannot read {what} file {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+
+
 def load_sweep(path: str | Path, fmu_dir=None) -> Sweep:
     """Read and validate a sweep file (its scenario and every axis value included)."""
     path = Path(path)
     origin = str(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SweepError(f"sweep file {path} not found") from None
-    except OSError as exc:
-        raise SweepError(f"cannot read sweep file {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "sweep")
     return parse_sweep(data, origin, path.parent, path, fmu_dir=fmu_dir)
 
 

@@ -48,7 +48,6 @@ import itertools
 import json
 import math
 import time
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -56,10 +55,10 @@ from typing import Callable
 import numpy as np
 
 from .definition import (Sweep, SweepError, SweepPoint, _check_axis_key, _err, _scalar, parse_sweep,
-                         point_scenario, toml_literal)
+                         point_scenario, read_toml, toml_literal)
 from .engine import Engine
 from .point import STATUS_OK
-from .study import Store, bundle_for, record_of, write_atomic, make_tasks  # noqa: F401 (make_tasks: API)
+from .study import Store, bundle_for, record_of, write_atomic
 
 TUNE_KEYS = {"scenario", "case", "baseline", "train_seeds", "test_seeds", "set", "train_set", "objective",
              "parameters", "nelder_mead"}
@@ -210,14 +209,7 @@ def _seeds(origin, key, value) -> list[int]:
 def load_tune(path: str | Path, fmu_dir=None) -> TuneSpec:
     path = Path(path)
     origin = str(path)
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SweepError(f"tune file {path} not found") from None
-    except OSError as exc:
-        raise SweepError(f"cannot read tune file {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, "tune")
     extra = sorted(set(data) - {"tune"})
     if extra:
         raise _err(origin, extra[0], "unknown key; a tune file has one [tune] table")
