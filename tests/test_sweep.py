@@ -81,10 +81,19 @@ def test_two_worker_cluster_gives_bit_identical_kpis_in_the_same_order(reference
     outcome = run_sweep(sweep, tmp_path / "out", client=dask_client, progress=False, fmu_dir=fmu_dir)
     assert kpi_rows(outcome.rows) == kpi_rows(rows)
     assert [r["index"] for r in outcome.rows] == list(range(8))
-    # both workers ran points (the bundle went to each of them)
-    counts = dask_client.run(lambda: len(list((Path(__import__("tempfile").gettempdir())
-                                                / "mrcosim-bundles").glob("*/*.fmu"))))
-    assert len(counts) == 2 and all(n >= 4 for n in counts.values())
+
+
+def test_engine_spreads_points_over_both_workers(dask_client, fmu_dir, tmp_path):
+    from mrcosim.sweep.engine import Engine
+    from mrcosim.sweep.study import bundle_for, make_tasks
+    sweep = load_sweep(sweep_file(tmp_path, cases=["passive"], seeds=[2, 3]))
+    bundle, system_file = bundle_for(sweep.scenario, fmu_dir)
+    tasks = [t for _, t in make_tasks(sweep, bundle, system_file, False)]
+    seen = []
+    with Engine(client=dask_client) as engine:
+        engine.map(tasks, bundle, lambda task, result: seen.append(result["worker"]))
+    worker_pids = {f"{__import__('socket').gethostname()}:{pid}" for pid in dask_client.run(os.getpid).values()}
+    assert len(seen) == 4 and set(seen) == worker_pids and len(worker_pids) == 2
 
 
 def test_table_has_a_column_per_axis_and_kpi_and_parquet_equals_csv(reference, fmu_dir):

@@ -20,6 +20,7 @@ import hashlib
 import json
 import math
 import os
+import socket
 import tempfile
 import time
 from dataclasses import dataclass
@@ -96,7 +97,8 @@ def run_point(task: PointTask, bundle: Bundle) -> dict:
     start = time.perf_counter()
     folder = materialize(bundle)
     scenario = dataclasses.replace(task.scenario, system_path=folder / task.system_file)
-    out = {"key": task.key, "kpis": {}, "status": STATUS_FAILED, "error": "", "wall_time": 0.0}
+    out = {"key": task.key, "kpis": {}, "status": STATUS_FAILED, "error": "", "wall_time": 0.0,
+           "worker": f"{socket.gethostname()}:{os.getpid()}"}   # where it ran: not part of the results
     try:
         result = run(scenario, fmu_dir=folder)
     except (ConfigurationError, ScenarioError) as exc:
