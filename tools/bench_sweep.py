@@ -13,9 +13,14 @@ three ways, in this process:
   on its own, not mixed into the per-point figures.
 
 Parallel efficiency = serial time / (N x parallel time), goal >= 0.9 per
-core for points of >= 0.5 s. Engine overhead per point = (1-worker time -
-serial time) / K: what scheduling, serialization and the result's trip
-back cost. Points per hour = 3600 x K / (2-worker time). The machine's load
+core for points of >= 0.5 s. Engine overhead per point, two ways: (1-worker
+time - serial time) / K, which on a loaded machine also holds the load's
+drift between the runs; and (N x parallel time - the time the points spent
+inside ``run_point`` on the workers) / K: the time a worker was not running
+a point (scheduling, transfer, the result's trip back), independent of how
+fast the machine ran the points themselves. CPU time per point (in the
+point function) is printed too: it shows whether a point costs more CPU in
+a worker than in this process. Points per hour = 3600 x K / (2-worker time). The machine's load
 average is printed beside: on a shared machine other processes take cores
 too, and the efficiency is then bounded by what the machine gave us.
 
@@ -85,7 +90,7 @@ def bench_engine(k: int, stop_time: float) -> dict:
     serial_s = time.perf_counter() - t
     kpis = [r["kpis"] for r in serial]
     out = {"points": k, "stop_time": stop_time, "serial_s": serial_s, "point_s": serial_s / k,
-           "load_before": os.getloadavg()[0]}
+           "point_cpu_s": sum(r["cpu_time"] for r in serial) / k, "load_before": os.getloadavg()[0]}
     for n in (1, 2):
         t = time.perf_counter()
         with Engine(workers=n, cluster=True) as engine:
@@ -95,7 +100,12 @@ def bench_engine(k: int, stop_time: float) -> dict:
             rss = engine.client.run(_rss)
         by_key = {r["key"]: r["kpis"] for r in results}
         identical = [by_key[task.key] for task in work] == kpis
+        inside = sum(r["wall_time"] for r in results)
         out[f"workers_{n}"] = {"startup_s": start_s, "time_s": par_s, "efficiency": serial_s / (n * par_s),
+                               # busy time outside the point function, per point: scheduling, transfer, results
+                               "engine_overhead_per_point_s": (n * par_s - inside) / k,
+                               "point_cpu_s": sum(r["cpu_time"] for r in results) / k,
+                               "point_wall_s": inside / k,
                                "kpis_identical_to_serial": identical, "load": os.getloadavg()[0],
                                "worker_rss_mb": sorted(v / 2**20 for v in rss.values())}
     out["overhead_per_point_s"] = (out["workers_1"]["time_s"] - serial_s) / k
@@ -156,14 +166,16 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     res = {"engine": bench_engine(args.points, args.stop_time)}
     e = res["engine"]
-    print(f"{e['points']} points of {e['stop_time']:g} s simulated, {e['point_s']:.2f} s each serially "
-          f"(load average {e['load_before']:.1f} on {os.cpu_count()} cores)")
+    print(f"{e['points']} points of {e['stop_time']:g} s simulated, {e['point_s']:.2f} s each serially, "
+          f"CPU {e['point_cpu_s']:.2f} s (load average {e['load_before']:.1f} on {os.cpu_count()} cores)")
     for n in (1, 2):
         w = e[f"workers_{n}"]
         print(f"  {n} worker(s): {w['time_s']:.2f} s (start-up {w['startup_s']:.1f} s), efficiency "
               f"{w['efficiency']:.3f}, KPIs identical to serial: {w['kpis_identical_to_serial']} "
-              f"(load {w['load']:.1f}); worker memory (RSS) {', '.join(f'{m:.0f}' for m in w['worker_rss_mb'])} MB")
-    print(f"  engine overhead per point: {1e3 * e['overhead_per_point_s']:.0f} ms; "
+              f"(load {w['load']:.1f}); per point in the worker {w['point_wall_s']:.2f} s wall, {w['point_cpu_s']:.2f} s CPU; "
+              f"engine time outside the points {1e3 * w['engine_overhead_per_point_s']:.0f} ms per point; "
+              f"worker memory (RSS) {', '.join(f'{m:.0f}' for m in w['worker_rss_mb'])} MB")
+    print(f"  1 worker - serial, per point: {1e3 * e['overhead_per_point_s']:.0f} ms; "
           f"points per hour on 2 workers: {e['points_per_hour_2_workers']:.0f}")
     if args.tune:
         res["tune"] = bench_tune()

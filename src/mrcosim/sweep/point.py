@@ -94,7 +94,7 @@ def run_point(task: PointTask, bundle: Bundle) -> dict:
     from ..master.cosim import ConfigurationError
     from ..master.run import run
     from ..master.scenario import ScenarioError
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     folder = materialize(bundle)
     scenario = dataclasses.replace(task.scenario, system_path=folder / task.system_file)
     out = {"key": task.key, "kpis": {}, "status": STATUS_FAILED, "error": "", "wall_time": 0.0,
@@ -120,6 +120,7 @@ def run_point(task: PointTask, bundle: Bundle) -> dict:
             out["columns"] = {k: list(map(float, v)) for k, v in r.columns.items()}
         out["run"] = {"order": result.order, "loop_breaks": result.loop_breaks, "warnings": result.warnings}
     out["wall_time"] = time.perf_counter() - start
+    out["cpu_time"] = time.process_time() - cpu   # this process's CPU: what the point cost, whatever the load
     return out
 
 
