@@ -28,7 +28,11 @@ def cmd_run(args) -> int:
         else:
             scenario = load_scenario(source, overrides)
         out = Path(args.out) if args.out else Path("out") / scenario.name
-        result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True)
+        if getattr(args, "jobs", 1) == 1 or extracted is not None:
+            result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True)
+        else:   # the cases x seeds on the sweep engine (same results, same files, same order)
+            from ..sweep.cli import run_on_engine
+            result = run_on_engine(scenario, args, fmu_dir, out)
     except (ScenarioError, ConfigurationError, SystemStructureError, OutputError) as exc:
         raise UserError(str(exc)) from None
     except RunInterrupted as exc:
@@ -154,6 +158,8 @@ def register(sub) -> None:
     p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
     p.add_argument("--print-plan", action="store_true",
                    help="print the FMI calls of each macro step (order, value references) and exit")
+    from ..sweep.cli import add_jobs_argument
+    add_jobs_argument(p)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("converge", help="KPI error of the master vs the monolithic reference, per step and coupling")
     p.add_argument("scenario", help="scenario TOML file (the quarter-car loop)")
