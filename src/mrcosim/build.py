@@ -55,7 +55,6 @@ SRC = Path(__file__).resolve().parent            # src/mrcosim
 REPO = SRC.parents[1]
 FMUS_DIR = REPO / "fmus"
 MODELS_DIR = REPO / "models"
-DEFAULT_OUT = REPO / "build" / "fmus"
 # What an FMU carries of mrcosim: the spec, the slave base and the pure core.
 BUNDLED = ("__init__.py", "spec.py", "fmi_slave.py", "physics")
 GUID_NAMESPACE = uuid.UUID("6f1c1b52-3d0e-4d55-9a57-6d7263736d00")
@@ -72,8 +71,32 @@ LOG_CATEGORIES = {
 }
 
 
+NATIVE_LOG_CATEGORIES = {name: text for name, text in LOG_CATEGORIES.items() if name != "mrcosimRefusal"}
+KINDS = ("native", "python")
+DEFAULT_KIND = "python"   # the kind the master and the CLI use when none is named
+
+
+def kind_dir(kind: str, root: Path | None = None) -> Path:
+    """Where ``mrcosim build --kind KIND`` puts the FMUs by default: build/fmus/<kind>/."""
+    return (Path(root) if root else REPO / "build" / "fmus") / kind
+
+
 class BuildError(RuntimeError):
     pass
+
+
+DEFAULT_OUT = kind_dir(DEFAULT_KIND)
+
+
+def _initial_dependencies(spec: ComponentSpec, var) -> tuple[str, ...]:
+    """Knowns a calculated output depends on at initialization: its direct-feedthrough inputs, the
+    outputs with initial="exact" (the states it starts from) and every parameter (which ones a
+    variant reads is chosen by a parameter, so the union over variants is all of them)."""
+    names = [v.name for v in spec.variables if v.causality == "parameter"]
+    names += [v.name for v in spec.variables if v.causality == "output" and v.exact_start]
+    names += list(var.depends_on)
+    order = {v.name: i for i, v in enumerate(spec.variables)}
+    return tuple(sorted(set(names), key=order.__getitem__))
 
 
 def all_specs() -> dict[str, ComponentSpec]:
@@ -96,7 +119,17 @@ def _initial(var) -> str | None:
     return None
 
 
-def model_description(spec: ComponentSpec, guid: str) -> bytes:
+def model_description(spec: ComponentSpec, guid: str, kind: str = "python", source_files: tuple[str, ...] = ()) -> bytes:
+    """modelDescription.xml of ``spec``: the same variables for either kind (names, value references,
+    units, descriptions, starts, dependencies); the capabilities, log categories and sources differ.
+
+    native: needsExecutionTool false, FMU state get/set and serialization, the host's memory
+    callbacks used, ``<SourceFiles>`` listing ``source_files`` (C files under sources/), and
+    InitialUnknowns with their dependencies given (``_initial_dependencies``).
+    """
+    if kind not in KINDS:
+        raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}")
+    native = kind == "native"
     variables = spec.variables
     root = Element("fmiModelDescription", {
         "fmiVersion": "2.0",
@@ -106,22 +139,28 @@ def model_description(spec: ComponentSpec, guid: str) -> bytes:
         "author": "mrcosim",
         "version": __version__,
         "license": "MIT",
-        "generationTool": f"mrcosim {__version__} (pythonfmu {pythonfmu.__version__} runtime)",
+        "generationTool": f"mrcosim {__version__} (native C99)" if native else
+                          f"mrcosim {__version__} (pythonfmu {pythonfmu.__version__} runtime)",
         "variableNamingConvention": "structured",
         "numberOfEventIndicators": "0",
     })
-    SubElement(root, "CoSimulation", {
+    flag = {True: "true", False: "false"}
+    cosim = SubElement(root, "CoSimulation", {
         "modelIdentifier": spec.name,
-        "needsExecutionTool": "true",
+        "needsExecutionTool": flag[not native],
         "canHandleVariableCommunicationStepSize": "true",
         "canInterpolateInputs": "false",
         "maxOutputDerivativeOrder": "0",
         "canRunAsynchronuously": "false",
         "canBeInstantiatedOnlyOncePerProcess": "false",
-        "canNotUseMemoryManagementFunctions": "true",
-        "canGetAndSetFMUstate": "false",
-        "canSerializeFMUstate": "false",
+        "canNotUseMemoryManagementFunctions": flag[not native],
+        "canGetAndSetFMUstate": flag[native],
+        "canSerializeFMUstate": flag[native],
     })
+    if source_files:
+        files = SubElement(cosim, "SourceFiles")
+        for name in source_files:
+            SubElement(files, "File", {"name": name})
     units = sorted({v.unit for v in variables if v.unit})
     unknown = [u for u in units if u not in UNITS]
     if unknown:
@@ -131,7 +170,7 @@ def model_description(spec: ComponentSpec, guid: str) -> bytes:
         SubElement(SubElement(unit_defs, "Unit", {"name": unit}), "BaseUnit",
                    {k: str(e) for k, e in UNITS[unit].items()})
     cats = SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES.items():
+    for name, text in (NATIVE_LOG_CATEGORIES if native else LOG_CATEGORIES).items():
         SubElement(cats, "Category", {"name": name, "description": text})
     SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stopTime": "1.0", "stepSize": "0.001"})
     mvars = SubElement(root, "ModelVariables")
@@ -162,7 +201,13 @@ def model_description(spec: ComponentSpec, guid: str) -> bytes:
     if calculated:
         init = SubElement(structure, "InitialUnknowns")
         for var in calculated:
-            SubElement(init, "Unknown", {"index": str(index[var.name])})
+            attrs = {"index": str(index[var.name])}
+            if native:
+                deps = _initial_dependencies(spec, var)
+                attrs["dependencies"] = " ".join(str(index[d]) for d in deps)
+                if deps:
+                    attrs["dependenciesKind"] = " ".join("dependent" for _ in deps)
+            SubElement(init, "Unknown", attrs)
     indent(root, space="  ")
     return tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
@@ -422,7 +467,8 @@ def content_guid(spec: ComponentSpec, files: dict[str, bytes]) -> str:
     return str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
 
 
-def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT) -> Path:
+def build_python_fmu(spec: ComponentSpec, out_dir: Path) -> Path:
+    """The Python flavour: pythonfmu runtime behind the FMI 2.0 guard (module docstring)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     files = _resource_files(spec)
@@ -430,6 +476,11 @@ def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT) -> Path:
     guid = content_guid(spec, files)
     files[f"binaries/linux64/{spec.name}.so"] = _guard_binary(spec, guid)
     files["modelDescription.xml"] = model_description(spec, guid)
+    return _write_archive(files, out_dir / f"{spec.name}.fmu")
+
+
+def _write_archive(files: dict[str, bytes], target: Path) -> Path:
+    """Zip ``files`` in name order with fixed timestamps; written to a .part file, then renamed."""
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
         for name in sorted(files):
@@ -438,16 +489,144 @@ def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT) -> Path:
             info.external_attr = 0o644 << 16
             info.create_system = 3
             zf.writestr(info, files[name])
-    target = out_dir / f"{spec.name}.fmu"
     tmp = target.with_suffix(".fmu.part")
     tmp.write_bytes(buffer.getvalue())
     tmp.replace(target)
     return target
 
 
-def build_all(out_dir: Path = DEFAULT_OUT, names: list[str] | None = None) -> list[Path]:
+NATIVE_PLATFORMS = ("linux64", "win64", "darwin64")
+
+
+def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT, kind: str = DEFAULT_KIND,
+              platforms: tuple[str, ...] = NATIVE_PLATFORMS) -> Path:
+    """``out_dir/<Name>.fmu`` of the given kind (``platforms``: binaries of a native FMU)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if kind == "native":
+        return build_native_fmu(spec, out_dir, platforms)
+    if kind == "python":
+        return build_python_fmu(spec, out_dir)
+    raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}")
+
+
+def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind: str = DEFAULT_KIND,
+              platforms: tuple[str, ...] = NATIVE_PLATFORMS) -> list[Path]:
+    """Build the named FMUs (default: all) of ``kind`` into ``out_dir`` (default ``kind_dir(kind)``).
+
+    ``kind="all"`` builds both kinds, each into ``out_dir/<kind>`` (default build/fmus/<kind>).
+    """
     specs = all_specs()
     unknown = sorted(set(names or []) - set(specs))
     if unknown:
         raise BuildError(f"unknown FMU(s) {unknown}; known: {sorted(specs)}")
-    return [build_fmu(specs[n], out_dir) for n in (names or specs)]
+    if kind == "all":
+        return [p for k in KINDS for p in build_all(kind_dir(k, out_dir), names, k, platforms)]
+    if kind not in KINDS:
+        raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}, all")
+    out = Path(out_dir) if out_dir is not None else kind_dir(kind)
+    return [build_fmu(specs[n], out, kind, platforms) for n in (names or specs)]
+
+
+# ------------------------------------------------------------------ native flavour: the archive
+
+NATIVE_DIR = SRC / "native"
+FMI2_DIR = NATIVE_DIR / "fmi2"
+PHYSICS_DIR = NATIVE_DIR / "physics"
+FMI2_LAYER = ("fmi2_cs.c", "model.h")
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+_INCLUDE_RE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
+LIBRARY_SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
+
+
+def _physics_closure(start: list[Path]) -> list[Path]:
+    """Every native/physics file the given C files need: the headers they include (transitively) and
+    the .c file beside each such header."""
+    found: dict[str, Path] = {}
+    todo = list(start)
+    while todo:
+        text = todo.pop().read_text(encoding="utf-8")
+        for header in _INCLUDE_RE.findall(text):
+            for candidate in (PHYSICS_DIR / header, PHYSICS_DIR / (Path(header).stem + ".c")):
+                if candidate.is_file() and candidate.name not in found:
+                    found[candidate.name] = candidate
+                    todo.append(candidate)
+    return [found[n] for n in sorted(found)]
+
+
+def native_sources(spec: ComponentSpec, guid: str) -> dict[str, bytes]:
+    """sources/ of a native FMU, flat: file name -> bytes (model_vars.h generated with ``guid``)."""
+    model = FMUS_DIR / spec.name / "model.c"
+    if not model.is_file():
+        raise BuildError(f"{spec.name}: native model code {model} is missing")
+    layer = [FMI2_DIR / n for n in FMI2_LAYER]
+    files = {p.name: p.read_bytes() for p in layer}
+    files["model.c"] = model.read_bytes()
+    for path in _physics_closure([model, *layer]):
+        if path.name in files:
+            raise BuildError(f"{spec.name}: two source files named {path.name}")
+        files[path.name] = path.read_bytes()
+    for name in FMI_HEADERS:
+        files[name] = (_fmi_headers() / name).read_bytes()
+    files["model_vars.h"] = model_vars_header(spec, guid).encode("utf-8")
+    return files
+
+
+def _c_files(sources: dict[str, bytes]) -> tuple[str, ...]:
+    return tuple(n for n in sorted(sources) if n.endswith(".c"))
+
+
+def _compile_native(sources: dict[str, bytes], platform: str, name: str) -> bytes:
+    """The shared library of ``sources`` for ``platform``, through N4's mrcosim.native.toolchain."""
+    from .native import toolchain
+    with tempfile.TemporaryDirectory(prefix="mrcosim-native-") as tmp:
+        work = Path(tmp) / "sources"
+        work.mkdir()
+        for file_name, data in sources.items():
+            (work / file_name).write_bytes(data)
+        out = Path(tmp) / f"{name}{LIBRARY_SUFFIX.get(platform, '.so')}"
+        try:
+            toolchain.compile_library([work / n for n in _c_files(sources)], [work], platform, out)
+        except toolchain.ToolchainError as exc:
+            raise BuildError(f"{name}: {platform} binary: {exc}") from None
+        return out.read_bytes()
+
+
+def native_guid(spec: ComponentSpec, files: dict[str, bytes]) -> str:
+    """UUID5 of modelDescription.xml and every archive file with a zero GUID (no binaries: they are
+    compiled from the sources, which are hashed)."""
+    digest = hashlib.sha256(b"native")
+    for name in sorted(files):
+        digest.update(name.encode())
+        digest.update(hashlib.sha256(files[name]).digest())
+    return str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
+
+
+def build_native_fmu(spec: ComponentSpec, out_dir: Path, platforms: tuple[str, ...] = NATIVE_PLATFORMS) -> Path:
+    """The native flavour: C99 model code behind the shared FMI 2.0 layer, a source FMU with binaries.
+
+    Archive: modelDescription.xml (the Python flavour's variables; native capabilities),
+    sources/ (everything needed to compile: the layer, model.c, the physics it includes, the
+    generated model_vars.h, the FMI 2.0 headers), binaries/<platform>/<Name>.<so|dll|dylib> for each
+    of ``platforms``, documentation/README.md. No resources/: the parameter defaults are compiled in.
+    """
+    unknown = [p for p in platforms if p not in LIBRARY_SUFFIX]
+    if unknown:
+        raise BuildError(f"unknown platform(s) {unknown}; known: {', '.join(LIBRARY_SUFFIX)}")
+
+    def archive(guid: str) -> dict[str, bytes]:
+        sources = native_sources(spec, guid)
+        files = {f"sources/{n}": data for n, data in sources.items()}
+        files["modelDescription.xml"] = model_description(spec, guid, "native", _c_files(sources))
+        readme = FMUS_DIR / spec.name / "README.md"
+        if readme.is_file():
+            files["documentation/README.md"] = readme.read_bytes()
+        return files
+
+    guid = native_guid(spec, archive(ZERO_GUID))
+    files = archive(guid)
+    sources = {n[len("sources/"):]: d for n, d in files.items() if n.startswith("sources/")}
+    for platform in platforms:
+        files[f"binaries/{platform}/{spec.name}{LIBRARY_SUFFIX[platform]}"] = \
+            _compile_native(sources, platform, spec.name)
+    return _write_archive(files, Path(out_dir) / f"{spec.name}.fmu")

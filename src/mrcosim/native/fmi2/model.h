@@ -41,7 +41,7 @@
  * Memory: only mc_alloc / mc_free (the host's allocateMemory / freeMemory callbacks); no globals.
  * Logging: mc_log (warnings always reach the host; info only with debug logging on). Messages are
  * text: '%' is printed, not interpreted, by the layer. To word messages as the Python flavour does
- * ({value!r}), use pyrepr_double / pyrepr_string of physics/pyrepr.h (physics code words most of them).
+ * ({value!r}), use pyrepr_double / pyrepr_string of physics/pyrepr.h (physics words most of them).
  */
 #ifndef MRCOSIM_MODEL_H
 #define MRCOSIM_MODEL_H
@@ -94,7 +94,7 @@ typedef struct mc_instance {
     char message[MC_MESSAGE_SIZE];        /* the last mc_fail text */
 } mc_instance;
 
-/* ---- helpers the layer implements (fmi2/model_support.c) ------------------------------------------- */
+/* ---- helpers the layer implements (fmi2/fmi2_cs.c) ------------------------------------------- */
 
 static inline double mc_real(const mc_instance *inst, int vr) { return inst->values[vr].real; }
 static inline int32_t mc_integer(const mc_instance *inst, int vr) { return inst->values[vr].integer; }
