@@ -414,3 +414,139 @@ def test_fallback_limits_are_limits_py(tmp_path):
     fallback.harness_limits(out)
     assert list(out) == [limits.MAX_SUBSTEPS_PER_STEP, limits.ROAD_MAX_POINTS, limits.CSV_MAX_BYTES,
                          limits.CSV_MAX_LINE]
+
+
+# ------------------------------------------------------------------ CSV playback
+
+GOOD_CSV = {
+    "plain": "distance,height\n0,0\n1,0.01\n2.5,-0.02\n4,0.0\n",
+    "crlf-extra-columns": "time,Distance , HEIGHT ,note\r\n0,0.0,0.0,a\r\n0.1,1.0,0.005,b\r\n0.2,3.0,0.001,\r\n",
+    "reordered-no-final-newline": "height,distance\n0.01,-2\n0.02,0.5\n-0.01,1e1",
+    "blank-and-space-rows": "\n  \n distance , height \n\n0,1\n , \n1,2\n\n2,3\n",
+    "lone-cr": "distance,height\r0,0\r2,0.1\r3,0.2\r",
+    "quoted": 'distance,"he""ight",height\n"0","x",0\n"1\n",y,"0.5"\n2,"multi\nline",1\n',
+    "python-float-forms": "distance,height\n-1_000.5,+.5\n-1e2,5.\n0,1E-3\n\t7 ,\u00a02_0\u2003\n",
+    "header-later": "\n\n,\ndistance,height\n0,0\n1,1\n",
+    "nul-in-other-column": "distance,height,x\n0,0,a\x00b\n1,1,\x00\n",
+    "unterminated-quote-at-end": 'distance,height\n0,0\n1,"2',
+}
+
+BAD_CSV = {
+    "empty": "",
+    "only-blank": "\n \n,\n",
+    "no-height": "distance,h\n0,0\n1,1\n",
+    "no-columns": "a,b\n0,0\n",
+    "bom": "\ufeffdistance,height\n0,0\n1,1\n",
+    "not-a-number": "distance,height\n0,0\n1,abc\n",
+    "empty-cell": "distance,height\n0,0\n1\n",
+    "double-underscore": "distance,height\n0,0\n1__0,1\n",
+    "hex": "distance,height\n0,0\n0x10,1\n",
+    "exponent-missing": "distance,height\n0,0\n1e,1\n",
+    "nan": "distance,height\n0,0\nnan,1\n",
+    "minus-inf-height": "distance,height\n0,0\n1,-Infinity\n",
+    "not-increasing": "distance,height\n0,0\n2,1\n1.5,1\n",
+    "equal": "distance,height\n0,0\n0.0,1\n",
+    "one-row": "distance,height\n0,0\n",
+    "header-only": "distance,height\n",
+    "row-after-quoted-newline": 'distance,height\n"0\n",0\n"1\n\n",1\nbad,2\n',
+}
+
+
+def _unechoed(message: str) -> str:
+    """road.py's message without the file text it quotes (the native reader never quotes it)."""
+    message = re.sub(r"header \[.*\] lacks", "header lacks", message)
+    return re.sub(r"(distance|height) (?:'.*'|\".*\") is not (a number|finite)", r"\1 is not \2", message)
+
+
+def _write(tmp_path, text: str, raw: bytes | None = None):
+    path = tmp_path / "road.csv"
+    path.write_bytes(raw if raw is not None else text.encode("utf-8"))
+    return str(path)
+
+
+@pytest.mark.parametrize("case", sorted(GOOD_CSV))
+def test_csv_profile_matches_python(lib, no_leak, tmp_path, case):
+    params = {"profile": "csv", "csv.file": _write(tmp_path, GOOD_CSV[case]), "speed": 2.0,
+              "start_distance": -1.0}
+    py, c = make_road(None, params), NativeRoad(lib, params)
+    try:
+        d = py.distances
+        qs = [x for x in d] + [d[0] - 1.0, d[-1] + 1.0] + [random.Random(4).uniform(d[0] - 2, d[-1] + 2)
+                                                          for _ in range(300)]
+        assert [c.height(s) for s in qs] == [py.height(s) for s in qs]
+        assert [c.slope(s) for s in qs] == [py.slope(s) for s in qs]
+        ts = [k * 0.01 for k in range(500)]
+        assert [c.velocity_at(t) for t in ts] == [py.velocity_at(t) for t in ts]
+    finally:
+        c.free()
+
+
+@pytest.mark.parametrize("case", sorted(BAD_CSV))
+def test_bad_csv_gives_the_python_message_without_file_text(lib, no_leak, tmp_path, case):
+    params = {"profile": "csv", "csv.file": _write(tmp_path, BAD_CSV[case])}
+    with pytest.raises(ValueError) as py_error:
+        make_road(None, params)
+    with pytest.raises(ValueError) as c_error:
+        NativeRoad(lib, params)
+    assert str(c_error.value) == _unechoed(str(py_error.value))
+    assert "\n" not in str(c_error.value)
+
+
+def test_csv_field_limit_is_pythons(lib, no_leak, tmp_path):
+    line = "x" * 4000
+    text = 'distance,height\n0,"' + "\n".join([line] * 34) + '"\n1,1\n'
+    params = {"profile": "csv", "csv.file": _write(tmp_path, text)}
+    with pytest.raises(ValueError) as py_error:
+        make_road(None, params)
+    with pytest.raises(ValueError) as c_error:
+        NativeRoad(lib, params)
+    assert str(c_error.value) == str(py_error.value)
+
+
+@pytest.mark.parametrize("kind", ["missing", "directory"])
+def test_unreadable_csv_gives_the_python_message(lib, no_leak, tmp_path, kind):
+    path = tmp_path / "nothere.csv"
+    if kind == "directory":
+        path.mkdir()
+    params = {"profile": "csv", "csv.file": str(path)}
+    with pytest.raises(ValueError) as py_error:
+        make_road(None, params)
+    with pytest.raises(ValueError) as c_error:
+        NativeRoad(lib, params)
+    assert str(c_error.value) == str(py_error.value)
+
+
+@pytest.mark.parametrize("raw, expected", [
+    (b"distance,height\n0,0\n1,\xff\n", "cannot read: line 3 is not valid UTF-8"),
+    (b"distance,height\n0,0\n\xed\xa0\x80,1\n", "cannot read: line 3 is not valid UTF-8"),   # a surrogate
+    (b"distance,height\r\n0,0\r\n1,1\xc0\x80\r\n", "cannot read: line 3 is not valid UTF-8"),  # overlong
+])
+def test_csv_that_is_not_utf8_is_refused_without_its_bytes(lib, no_leak, tmp_path, raw, expected):
+    params = {"profile": "csv", "csv.file": _write(tmp_path, "", raw)}
+    with pytest.raises(ValueError):
+        make_road(None, params)        # road.py: UnicodeDecodeError -> "cannot read: ..."
+    with pytest.raises(ValueError) as c_error:
+        NativeRoad(lib, params)
+    assert str(c_error.value) == f"csv.file '{params['csv.file']}': {expected}"
+
+
+def test_csv_line_bound(lib, no_leak, tmp_path):
+    ok = "distance,height,pad\n0,0," + "p" * (limits.CSV_MAX_LINE - 4) + "\n1,1,\n"
+    c = NativeRoad(lib, {"profile": "csv", "csv.file": _write(tmp_path, ok)})
+    c.free()
+    long_line = "distance,height,pad\n0,0," + "p" * (limits.CSV_MAX_LINE - 3) + "\n1,1,\n"
+    path = _write(tmp_path, long_line)
+    with pytest.raises(ValueError) as c_error:
+        NativeRoad(lib, {"profile": "csv", "csv.file": path})
+    assert str(c_error.value) == (f"csv.file '{path}': cannot read: line 2 is longer than CSV_MAX_LINE = "
+                                  f"{limits.CSV_MAX_LINE} bytes")
+
+
+def test_csv_size_bound(lib, no_leak, tmp_path):
+    path = tmp_path / "huge.csv"
+    with open(path, "wb") as fh:
+        fh.truncate(limits.CSV_MAX_BYTES + 1)
+    with pytest.raises(ValueError) as c_error:
+        NativeRoad(lib, {"profile": "csv", "csv.file": str(path)})
+    assert str(c_error.value) == (f"csv.file '{path}': cannot read: larger than CSV_MAX_BYTES = "
+                                  f"{limits.CSV_MAX_BYTES} bytes")

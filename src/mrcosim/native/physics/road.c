@@ -322,7 +322,7 @@ static int csv_read_file(const char *name, const MrcAllocator *allocator, unsign
 {
     FILE *file;
     unsigned char *data;
-    size_t used = 0, got, line = 1, line_bytes = 0, i;
+    size_t used = 0, got, line = 1, line_bytes = 0, i, capacity;
     char detail[MRC_MESSAGE_SIZE / 2], repr[MRC_MESSAGE_SIZE / 4];
     errno = 0;
     file = fopen(name, "rb");
@@ -333,18 +333,31 @@ static int csv_read_file(const char *name, const MrcAllocator *allocator, unsign
         csv_message(message, size, name, detail);
         return -1;
     }
-    data = (unsigned char *)allocate(allocator, (size_t)CSV_MAX_BYTES + 1, 1);
+    /* grown by doubling up to one byte more than allowed, which tells a file that is too large */
+    capacity = 65536;
+    data = (unsigned char *)allocate(allocator, capacity, 1);
     if (data == NULL) {
         fclose(file);
         return out_of_memory(message, size, "the CSV file");
     }
-    /* one byte more than allowed tells a file that is too large */
-    while (used <= (size_t)CSV_MAX_BYTES) {
-        errno = 0;
-        got = fread(data + used, 1, (size_t)CSV_MAX_BYTES + 1 - used, file);
+    for (;;) {
+        got = fread(data + used, 1, capacity - used, file);
         used += got;
-        if (got == 0)
+        if (used < capacity || used > (size_t)CSV_MAX_BYTES)
             break;
+        {
+            size_t larger = 2 * capacity > (size_t)CSV_MAX_BYTES + 1 ? (size_t)CSV_MAX_BYTES + 1 : 2 * capacity;
+            unsigned char *grown = (unsigned char *)allocate(allocator, larger, 1);
+            if (grown == NULL) {
+                fclose(file);
+                release(allocator, data);
+                return out_of_memory(message, size, "the CSV file");
+            }
+            memcpy(grown, data, used);
+            release(allocator, data);
+            data = grown;
+            capacity = larger;
+        }
     }
     if (ferror(file)) {
         int code = errno;
