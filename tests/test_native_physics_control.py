@@ -221,6 +221,7 @@ BAD = [
     ("fuzzy", {"fuzzy.output_gain": math.inf}),
     ("fuzzy", {"fuzzy.rule_pb_pb": "L"}),
     ("fuzzy", {"fuzzy.rule_pb_pb": ""}),
+    ("fuzzy", {"fuzzy.rule_pb_pb": "it's"}),
     ("improved_fuzzy", {"fuzzy.rule_pb_pb": "X"}),
     ("improved_fuzzy", {"improved_fuzzy.k_acceleration": 0.0}),
     ("improved_fuzzy", {"improved_fuzzy.k_velocity": 0.0}),

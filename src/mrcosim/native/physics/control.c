@@ -19,6 +19,7 @@ const char *control_variant_name(control_variant variant)
 
 int control_variant_from_name(const char *name, control_variant *variant, char *message, size_t size)
 {
+    char text[128];
     int k;
     for (k = 0; k < CONTROL_N_VARIANTS; ++k)
         if (name != NULL && strcmp(name, VARIANT_NAMES[k]) == 0) {
@@ -26,9 +27,9 @@ int control_variant_from_name(const char *name, control_variant *variant, char *
             return 0;
         }
     snprintf(message, size,
-             "unknown controller variant '%s' (known: passive, fuzzy, improved_fuzzy, skyhook_onoff, "
+             "unknown controller variant %s (known: passive, fuzzy, improved_fuzzy, skyhook_onoff, "
              "skyhook_continuous, groundhook, hybrid, add, sh_add)",
-             name ? name : "None");
+             name ? pyrepr_string(name, text, sizeof text) : "None");
     return -1;
 }
 
@@ -103,8 +104,9 @@ static int setup_fuzzy(control_model *m, const control_params *p, char *message,
         if (strcmp(p->fuzzy_rule_pb_pb, "H") == 0) cell = H;
     }
     if (cell < 0) {
-        snprintf(message, size, "controller parameter 'fuzzy.rule_pb_pb' must be one of S, M, H, got '%s'",
-                 p->fuzzy_rule_pb_pb ? p->fuzzy_rule_pb_pb : "None");
+        char text[128];
+        snprintf(message, size, "controller parameter 'fuzzy.rule_pb_pb' must be one of S, M, H, got %s",
+                 p->fuzzy_rule_pb_pb ? pyrepr_string(p->fuzzy_rule_pb_pb, text, sizeof text) : "None");
         return -1;
     }
     for (i = 0; i < 5; ++i)

@@ -19,14 +19,15 @@ const char *damper_variant_name(damper_variant variant)
 
 int damper_variant_from_name(const char *name, damper_variant *variant, char *message, size_t size)
 {
+    char text[128];
     int k;
     for (k = 0; k < 4; ++k)
         if (name != NULL && strcmp(name, VARIANT_NAMES[k]) == 0) {
             *variant = (damper_variant)k;
             return 0;
         }
-    snprintf(message, size, "unknown damper variant '%s'; known variants: tanh, bouc_wen, bingham, linear",
-             name ? name : "None");
+    snprintf(message, size, "unknown damper variant %s; known variants: tanh, bouc_wen, bingham, linear",
+             name ? pyrepr_string(name, text, sizeof text) : "None");
     return -1;
 }
 
