@@ -16,9 +16,24 @@ FMU_NAMES = sorted(SPECS)
 
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
+    """The Python flavour of every FMU (the pythonfmu runtime behind the FMI 2.0 guard)."""
     out = tmp_path_factory.mktemp("fmus")
-    build_all(out)
+    build_all(out, kind="python")
     return out
+
+
+@pytest.fixture(scope="session")
+def native_fmu_dir(tmp_path_factory) -> Path:
+    """The native flavour of every FMU, binaries for linux64, win64 and darwin64 (cross-compiled once)."""
+    out = tmp_path_factory.mktemp("fmus-native")
+    build_all(out, kind="native")
+    return out
+
+
+@pytest.fixture(scope="session")
+def fmu_dirs(fmu_dir, native_fmu_dir) -> dict[str, Path]:
+    """kind -> folder with that kind's <Name>.fmu."""
+    return {"python": fmu_dir, "native": native_fmu_dir}
 
 
 @pytest.fixture(scope="session")

@@ -14,10 +14,13 @@ from .errors import UserError
 
 
 def cmd_build(args) -> int:
-    from .build import DEFAULT_OUT, build_all
+    from .build import DEFAULT_KIND, BuildError, build_all
     from fmpy.validation import validate_fmu
-    out = Path(args.out) if args.out else DEFAULT_OUT
-    paths = build_all(out, args.names or None)
+    kind = args.kind or DEFAULT_KIND
+    try:
+        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind)
+    except BuildError as exc:
+        raise UserError(str(exc)) from None
     failed = 0
     for path in paths:
         problems = validate_fmu(str(path))
@@ -57,7 +60,10 @@ def make_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("build", help="build the component FMUs and validate them")
     p.add_argument("names", nargs="*", help="FMUs to build (default: all)")
-    p.add_argument("--out", help="output folder (default: build/fmus)")
+    p.add_argument("--kind", choices=("native", "python", "all"),
+                   help="native: C99, no Python needed; python: the pythonfmu flavour; all: both, each into "
+                        "OUT/<kind> (default: the default kind, mrcosim.build.DEFAULT_KIND)")
+    p.add_argument("--out", help="output folder (default: build/fmus/<kind>; with --kind all the parent of both)")
     p.set_defaults(func=cmd_build)
     p = sub.add_parser("catalogue", help="list the FMUs with their ports and variants")
     p.set_defaults(func=cmd_catalogue)

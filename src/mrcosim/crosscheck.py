@@ -379,7 +379,7 @@ def _user_error(message: str) -> int:
 
 
 def cmd_crosscheck(args) -> int:
-    from .build import FMUS_DIR, all_specs, build_all
+    from .build import DEFAULT_KIND, FMUS_DIR, all_specs, build_all
     names = args.names or None
     unknown = sorted(set(names or []) - set(all_specs()))
     if unknown:
@@ -392,7 +392,7 @@ def cmd_crosscheck(args) -> int:
                     return _user_error(f"{fmu_dir / (name + '.fmu')} not found (build it with `mrcosim build`)")
         else:
             fmu_dir = Path(tmp)
-            build_all(fmu_dir, names)
+            build_all(fmu_dir, names, kind=args.kind or DEFAULT_KIND)
         if args.write:
             for path in write_reference_files(fmu_dir, FMUS_DIR, names):
                 print(f"wrote {path}")
@@ -413,7 +413,10 @@ def register(sub) -> None:
     p = sub.add_parser("crosscheck", help="verify (or --write) the FMI cross-check reference files in fmus/")
     p.add_argument("names", nargs="*", help="FMUs (default: all)")
     p.add_argument("--write", action="store_true", help="regenerate <Name>_in.csv, _ref.opt and _ref.csv")
-    p.add_argument("--fmu-dir", help="folder with built FMUs (default: build them into a temporary folder)")
+    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build them into a temporary "
+                                     "folder)")
+    p.add_argument("--kind", choices=("native", "python"),
+                   help="which flavour to build when --fmu-dir is not given (default: the default kind)")
     p.add_argument("--rtol", type=float, default=1e-9,
                    help="largest accepted error, scaled by each output's max |reference| (default 1e-9)")
     p.set_defaults(func=cmd_crosscheck)

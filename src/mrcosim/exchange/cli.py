@@ -118,7 +118,9 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_export_container)
 
     p = sub.add_parser("validate", help="FMU compliance suite: fmpy, FMI XSD, C host, cross-check, call sequences")
-    p.add_argument("fmus", nargs="*", help="FMU files (default: every FMU of the project, in build/fmus)")
+    p.add_argument("fmus", nargs="*", help="FMU files (default: every FMU of the project, in build/fmus/<kind>)")
+    p.add_argument("--kind", choices=("native", "python", "all"),
+                   help="which flavour's FMUs to check when no files are named (default: the default kind)")
     p.add_argument("--json", help="also write the report as JSON to this file")
     p.add_argument("--cross-check-dir", help="root of the FMI cross-check tree (default build/cross-check)")
     p.set_defaults(func=cmd_validate)

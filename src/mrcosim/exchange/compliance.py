@@ -191,6 +191,23 @@ def libpython_env() -> dict:
     return env
 
 
+def python_free_env() -> dict:
+    """Environment for a native FMU in a non-Python host: nothing that leads the loader to libpython."""
+    env = dict(os.environ)
+    libdir = sysconfig.get_config_var("LIBDIR")
+    kept = [p for p in env.get("LD_LIBRARY_PATH", "").split(":") if p and p != libdir]
+    if kept:
+        env["LD_LIBRARY_PATH"] = ":".join(kept)
+    else:
+        env.pop("LD_LIBRARY_PATH", None)
+    return env
+
+
+def is_native(md) -> bool:
+    """A native (C) FMU of ours: it needs no execution tool (the Python flavour says it needs Python)."""
+    return md.coSimulation is not None and not md.coSimulation.needsExecutionTool
+
+
 def _host_argument(var, value) -> str:
     kind = {"Real": "r", "Integer": "i", "String": "s", "Enumeration": "i"}[var.type]
     return f"{kind}:{var.valueReference}={float(value)!r}" if var.type == "Real" else f"{kind}:{var.valueReference}={value}"
@@ -216,7 +233,8 @@ def run_c_host(exe: Path, fmu: Path, settings: dict, stop: float, step: float, w
             ident, md.guid, repr(stop), repr(step)]
     args += [_host_argument(variables[k], v) for k, v in settings.items()]
     args += [f"o:{v.valueReference}" for v in outputs]
-    done = subprocess.run(args, capture_output=True, text=True, env=libpython_env(), timeout=120)
+    env = python_free_env() if is_native(md) else libpython_env()
+    done = subprocess.run(args, capture_output=True, text=True, env=env, timeout=120)
     if done.returncode != 0:
         raise RuntimeError(f"C host exit code {done.returncode}: {done.stderr.strip()[-500:]}")
     rows = np.array([[float(x) for x in line.split(",")] for line in done.stdout.split()])
@@ -645,18 +663,25 @@ def check_fmu(fmu: Path, *, fmus_dir: Path, tree: Path, host: Path | None, workd
     return report
 
 
-def default_fmus() -> list[Path]:
-    from ..build import DEFAULT_OUT, all_specs, build_all
-    paths = [DEFAULT_OUT / f"{n}.fmu" for n in all_specs()]
-    missing = [p.stem for p in paths if not p.is_file()]
-    if missing:
-        build_all(DEFAULT_OUT, missing)
+def default_fmus(kind: str | None = None) -> list[Path]:
+    """Every FMU of the project of ``kind`` (default: mrcosim.build.DEFAULT_KIND) in build/fmus/<kind>,
+    built when missing; ``kind="all"``: both kinds."""
+    from ..build import DEFAULT_KIND, KINDS, all_specs, build_all, kind_dir
+    kinds = KINDS if kind == "all" else (kind or DEFAULT_KIND,)
+    paths = []
+    for k in kinds:
+        folder = kind_dir(k)
+        wanted = [folder / f"{n}.fmu" for n in all_specs()]
+        missing = [p.stem for p in wanted if not p.is_file()]
+        if missing:
+            build_all(folder, missing, k)
+        paths += wanted
     return paths
 
 
-def run_suite(fmus=None, *, tree: Path | None = None, fmus_dir: Path | None = None) -> Report:
+def run_suite(fmus=None, *, tree: Path | None = None, fmus_dir: Path | None = None, kind: str | None = None) -> Report:
     from ..build import FMUS_DIR
-    paths = [Path(p) for p in fmus] if fmus else default_fmus()
+    paths = [Path(p) for p in fmus] if fmus else default_fmus(kind)
     tree = Path(tree) if tree else DEFAULT_TREE
     with tempfile.TemporaryDirectory(prefix="mrcosim-validate-") as tmp:
         try:
@@ -695,7 +720,8 @@ def cmd_validate(args) -> int:
     missing = [str(p) for p in paths if not p.is_file()]
     if missing:
         raise UserError(f"FMU file(s) not found: {', '.join(missing)}")
-    report = run_suite(paths or None, tree=Path(args.cross_check_dir) if args.cross_check_dir else None)
+    report = run_suite(paths or None, tree=Path(args.cross_check_dir) if args.cross_check_dir else None,
+                       kind=getattr(args, "kind", None))
     print(format_table(report))
     if args.json:
         Path(args.json).parent.mkdir(parents=True, exist_ok=True)

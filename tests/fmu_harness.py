@@ -1,0 +1,179 @@
+"""Drive one FMU instance of either flavour through fmpy in this process (tests of the native flavour).
+
+``Instance`` wraps fmpy's FMU2Slave with a logger that records every message per instance name
+(fmpy's logger proxy keeps one Python logger per process, so messages are routed by the
+instance name the FMU passes). ``cases()`` lists every FMU x variant (parameter sets included)
+as (fmu, label, parameters); ``random_inputs`` gives seeded input sequences per FMU.
+"""
+from __future__ import annotations
+
+import math
+from ctypes import byref
+
+import numpy as np
+from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
+                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+from fmpy.logging import addLoggerProxy
+
+from mrcosim.build import all_specs
+from mrcosim.physics.params import available_sets, load_parameter_set
+
+SPECS = all_specs()
+CSV_PLACEHOLDER = "<csv>"   # replaced by the path of a road CSV file written by the test
+
+_LOG: list[tuple[str, int, str]] = []
+
+
+def _log(env, instance, status, category, message):
+    _LOG.append((instance.decode("utf-8", "replace") if instance else "", status,
+                 message.decode("utf-8", "replace") if message else ""))
+
+
+_LOGGER = fmi2CallbackLoggerTYPE(_log)
+_COUNT = iter(range(10_000_000))
+
+
+class Instance:
+    """One FMU instance; ``messages`` are the (status, text) pairs it logged."""
+
+    def __init__(self, md, directory, label: str = "t", logging_on: bool = False):
+        self.md = md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.types = {v.name: v.type for v in md.modelVariables}
+        self.inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+        self.outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+        self.input_vrs = [self.vr[n] for n in self.inputs]
+        self.output_vrs = [self.vr[n] for n in self.outputs]
+        self.instance_name = f"{label}_{next(_COUNT)}"
+        self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=directory,
+                             modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.instance_name)
+        callbacks = fmi2CallbackFunctions()
+        callbacks.logger = _LOGGER
+        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        addLoggerProxy(byref(callbacks))
+        self._callbacks = callbacks
+        self.fmu.instantiate(callbacks=callbacks, loggingOn=logging_on)
+
+    @property
+    def messages(self) -> list[tuple[int, str]]:
+        return [(status, text) for who, status, text in _LOG if who == self.instance_name]
+
+    def errors(self) -> list[str]:
+        return [text for status, text in self.messages if status >= 3]
+
+    def set(self, values: dict):
+        for name, value in values.items():
+            kind = self.types[name]
+            if kind == "Real":
+                self.fmu.setReal([self.vr[name]], [float(value)])
+            elif kind == "Integer":
+                self.fmu.setInteger([self.vr[name]], [int(value)])
+            else:
+                self.fmu.setString([self.vr[name]], [str(value)])
+
+    def initialize(self, params: dict, inputs=None, start_time: float = 0.0):
+        self.fmu.setupExperiment(startTime=start_time)
+        self.fmu.enterInitializationMode()
+        self.set(params)
+        if inputs is not None and self.inputs:
+            self.fmu.setReal(self.input_vrs, list(inputs))
+        self.fmu.exitInitializationMode()
+
+    def read(self) -> list[float]:
+        return self.fmu.getReal(self.output_vrs)
+
+    def close(self):
+        try:
+            self.fmu.terminate()
+        except Exception:
+            pass
+        self.fmu.freeInstance()
+
+
+def run_sequence(inst: Instance, inputs: np.ndarray, steps: np.ndarray, t0: float = 0.0) -> np.ndarray:
+    """Set inputs[k], read the outputs (direct feedthrough), step by steps[k], read again; rows of
+    [outputs after set, outputs after step] per step."""
+    rows = []
+    t = t0
+    for k in range(len(steps)):
+        if inst.inputs:
+            inst.fmu.setReal(inst.input_vrs, list(inputs[k]))
+        before = inst.read()
+        inst.fmu.doStep(t, float(steps[k]))
+        t += float(steps[k])
+        rows.append(before + inst.read())
+    return np.array(rows, dtype=float)
+
+
+# ------------------------------------------------------------------ cases: FMU x variant
+
+def cases() -> list[tuple[str, str, dict]]:
+    """(fmu, label, parameters) for every variant at its defaults, every parameter set under models/,
+    and the current lag on the stateful damper variants."""
+    out = []
+    for name, spec in SPECS.items():
+        labels = set()
+        if spec.variant_key:
+            for variant in spec.variants:
+                params = {spec.variant_key: variant}
+                if name == "Road" and variant == "csv":
+                    params["csv.file"] = CSV_PLACEHOLDER
+                out.append((name, variant, params))
+                labels.add(variant)
+        else:
+            out.append((name, "default", {}))
+        for set_name in available_sets(spec.kind):
+            pset = load_parameter_set(set_name)
+            params = dict(pset.values)
+            if spec.variant_key and pset.variant in spec.variants:
+                params[spec.variant_key] = pset.variant
+            known = {v.name for v in spec.variables}
+            out.append((name, f"set:{set_name}", {k: v for k, v in params.items() if k in known}))
+        if name == "Damper":
+            for variant in ("tanh", "bouc_wen"):
+                out.append((name, f"{variant}+lag", {"variant": variant, "lag.time_constant": 0.01}))
+    return out
+
+
+def resolve(params: dict, csv_path) -> dict:
+    return {k: (str(csv_path) if v == CSV_PLACEHOLDER else v) for k, v in params.items()}
+
+
+# Ranges of the randomized inputs (SI): wide enough to reach every branch (the Damper's current
+# beyond its clamp, both signs of every velocity), narrow enough to stay physical.
+INPUT_RANGES = {
+    "road_height": (-0.05, 0.05), "road_velocity": (-0.5, 0.5), "damper_force": (-3000.0, 3000.0),
+    "damper_force_velocity_gradient": (0.0, 4000.0),
+    "suspension_deflection": (-0.03, 0.03), "suspension_velocity": (-0.8, 0.8), "current": (-0.1, 0.5),
+    "body_acceleration": (-5.0, 5.0), "body_velocity": (-0.6, 0.6), "wheel_velocity": (-1.0, 1.0),
+}
+
+
+def random_inputs(input_names, n_steps: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(inputs n_steps x n_inputs, step sizes): a smoothed random walk inside INPUT_RANGES (a
+    new target every 20 steps, interpolated), step sizes 0.5..2 ms (variable steps)."""
+    rng = np.random.default_rng(seed)
+    n_knots = n_steps // 20 + 2
+    columns = []
+    for name in input_names:
+        lo, hi = INPUT_RANGES[name]
+        knots = rng.uniform(lo, hi, n_knots)
+        columns.append(np.interp(np.arange(n_steps) / 20.0, np.arange(n_knots), knots))
+    inputs = np.array(columns).T if columns else np.zeros((n_steps, 0))
+    steps = rng.uniform(0.5e-3, 2e-3, n_steps)
+    return inputs, steps
+
+
+def scaled_error(a: np.ndarray, b: np.ndarray) -> float:
+    """max |a - b| over a column divided by max |b| of that column (absolute if b is all zero), worst column."""
+    worst = 0.0
+    for j in range(b.shape[1]):
+        scale = float(np.max(np.abs(b[:, j]), initial=0.0))
+        err = float(np.max(np.abs(a[:, j] - b[:, j]), initial=0.0))
+        worst = max(worst, err / scale if scale > 0 else err)
+    return worst
+
+
+def finite(values) -> bool:
+    return all(math.isfinite(v) for v in values)
