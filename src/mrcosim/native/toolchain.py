@@ -224,7 +224,12 @@ class BinaryInfo:
     is_shared_library: bool = True
     universal: bool = False          # Mach-O fat file
     glibc_max: tuple[int, ...] | None = None   # ELF: newest GLIBC_x.y symbol version referenced
-    min_os: dict[str, str] = field(default_factory=dict)   # Mach-O: architecture -> minimum macOS
+    min_os: dict[str, str] = field(default_factory=dict)   # architecture -> minimum macOS / Windows version
+    other_exports: list[str] = field(default_factory=list)  # exported symbols that are not fmi2* (should be none)
+
+
+# Symbols the Mach-O linker defines in every dylib (the image header, the C++ ABI's DSO handle).
+MACHO_LINKER_SYMBOLS = frozenset({"_mh_dylib_header", "__dso_handle"})
 
 
 def binary_info(path) -> BinaryInfo:
@@ -266,7 +271,8 @@ def _elf_info(path: Path) -> BinaryInfo:
                 exports.append(sym.name)
         return BinaryInfo("ELF", [_ELF_ARCH.get(elf["e_machine"], elf["e_machine"])], needed,
                           sorted(s for s in exports if s.startswith("fmi2")), elf["e_type"] == "ET_DYN",
-                          glibc_max=max(glibc) if glibc else None)
+                          glibc_max=max(glibc) if glibc else None,
+                          other_exports=sorted(s for s in exports if not s.startswith("fmi2")))
 
 
 def _pe_info(path: Path) -> BinaryInfo:
@@ -283,7 +289,8 @@ def _pe_info(path: Path) -> BinaryInfo:
                    if s.name]
         opt = pe.OPTIONAL_HEADER
         return BinaryInfo(fmt, [machine], imports, sorted(e for e in exports if e.startswith("fmi2")), pe.is_dll(),
-                          min_os={machine: f"Windows {opt.MajorOperatingSystemVersion}.{opt.MinorOperatingSystemVersion}"})
+                          min_os={machine: f"Windows {opt.MajorOperatingSystemVersion}.{opt.MinorOperatingSystemVersion}"},
+                          other_exports=sorted(e for e in exports if not e.startswith("fmi2")))
     finally:
         pe.close()
 
@@ -292,7 +299,7 @@ def _macho_info(path: Path) -> BinaryInfo:
     from macholib import mach_o
     from macholib.MachO import MachO
     from macholib.SymbolTable import SymbolTable
-    archs, imports, exports, min_os = [], [], None, {}
+    archs, imports, exports, others, min_os = [], [], None, set(), {}
     macho = MachO(str(path))
     for header in macho.headers:
         arch = {CPU_TYPE_X86_64: "x86_64", CPU_TYPE_ARM64: "arm64"}.get(header.header.cputype,
@@ -311,10 +318,12 @@ def _macho_info(path: Path) -> BinaryInfo:
                 min_os[arch] = f"{cmd.version >> 16}.{(cmd.version >> 8) & 0xFF}"
         table = SymbolTable(macho, header)
         # external (N_EXT) and defined in a section (N_SECT): what the dylib exports
-        names = {name.decode().lstrip("_") for nlist, name in table.nlists
+        names = {name.decode()[1:] for nlist, name in table.nlists   # C names carry a leading '_'
                  if nlist.n_type & mach_o.N_EXT and nlist.n_type & mach_o.N_TYPE == mach_o.N_SECT}
         fmi = {n for n in names if n.startswith("fmi2")}
+        others |= names - fmi - MACHO_LINKER_SYMBOLS
         exports = fmi if exports is None else exports & fmi   # what every slice exports
     with open(path, "rb") as f:
         universal = f.read(4) == b"\xca\xfe\xba\xbe"
-    return BinaryInfo("Mach-O", archs, imports, sorted(exports or ()), True, universal=universal, min_os=min_os)
+    return BinaryInfo("Mach-O", archs, imports, sorted(exports or ()), True, universal=universal, min_os=min_os,
+                      other_exports=sorted(others))
