@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import random
 import shutil
 import subprocess
@@ -53,7 +54,8 @@ def native_physics(tmp_path_factory) -> ctypes.CDLL:
     shim = out / "shim.c"
     shim.write_text(SHIM)
     lib = out / "libmrcosim_physics.so"
-    cmd = [cc, *CFLAGS, "-I", str(PHYSICS), "-o", str(lib), str(shim), *(str(PHYSICS / s) for s in SOURCES), "-lm"]
+    extra = os.environ.get("MRCOSIM_TEST_CFLAGS", "").split()   # e.g. -fsanitize=address,undefined
+    cmd = [cc, *CFLAGS, *extra, "-I", str(PHYSICS), "-o", str(lib), str(shim), *(str(PHYSICS / s) for s in SOURCES), "-lm"]
     result = subprocess.run(cmd, capture_output=True, text=True)
     assert result.returncode == 0, result.stderr
     return declare(ctypes.CDLL(str(lib)))
