@@ -292,3 +292,14 @@ def test_skyhook_inversion_with_a_non_finite_force_fails_like_python(lib):
     with pytest.raises(ValueError) as native:
         NativeController(lib, "skyhook_continuous").current(u)
     assert str(native.value) == str(exc.value)
+
+
+def test_tolerance_too_small_for_a_finite_bisection_is_refused_naming_it(lib):
+    """(i_max - i_min)/tolerance overflows: Python's math.ceil raises OverflowError (not ValueError, so the
+    Python FMU reports fmi2Fatal: a spec defect, reported); the native flavour refuses the parameter."""
+    overrides = {"skyhook.tolerance": 1e-310}
+    with pytest.raises(OverflowError):
+        ctl.make_controller("skyhook_continuous", overrides)
+    with pytest.raises(ValueError, match=r"^controller parameter 'skyhook.tolerance' must be large enough .* "
+                                         r"got 1e-310$"):
+        NativeController(lib, "skyhook_continuous", overrides)
