@@ -2,12 +2,14 @@
 
 No FMI: the C physics is called through ctypes with a malloc-backed MrcAllocator that counts
 live blocks, so a test can also assert that nothing leaks. The bounds of mrcosim.physics.limits
-are passed as -D defines (as the FMU build does); ``fallback_limits`` reads the values support.h
-falls back to without them.
+can be passed as -D defines; ``compile_library(..., with_limits=False)`` builds with the values
+support.h falls back to (the FMU build uses those, checked at compile time by each model.c).
+MRCOSIM_SANITIZE=1 in the environment builds with ASan+UBSan.
 """
 from __future__ import annotations
 
 import ctypes
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -92,7 +94,10 @@ def compile_library(out_dir: Path, with_limits: bool = True) -> ctypes.CDLL:
     harness.write_text(HARNESS)
     lib = out_dir / ("libphysics.so" if with_limits else "libphysics_fallback.so")
     defines = [f"-D{name}={getattr(limits, name)}LL" for name in LIMIT_NAMES] if with_limits else []
-    cmd = [cc, *FLAGS, *defines, "-I", str(PHYSICS), "-o", str(lib),
+    # MRCOSIM_SANITIZE=1: build with ASan+UBSan (run pytest with the ASan runtime in LD_PRELOAD)
+    sanitize = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"] \
+        if os.environ.get("MRCOSIM_SANITIZE") == "1" else []
+    cmd = [cc, *FLAGS, *sanitize, *defines, "-I", str(PHYSICS), "-o", str(lib),
            *(str(PHYSICS / s) for s in SOURCES), str(harness), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     return declare(ctypes.CDLL(str(lib)))
