@@ -1,10 +1,10 @@
 """Test-only build of the native physics (src/mrcosim/native/physics) as one host shared library.
 
 No FMI: the C physics is called through ctypes with a malloc-backed MrcAllocator that counts
-live blocks, so a test can also assert that nothing leaks. The bounds of mrcosim.physics.limits
-can be passed as -D defines; ``compile_library(..., with_limits=False)`` builds with the values
-support.h falls back to (the FMU build uses those, checked at compile time by each model.c).
-MRCOSIM_SANITIZE=1 in the environment builds with ASan+UBSan.
+live blocks, so a test can also assert that nothing leaks. Compiled as the FMU build compiles it:
+no -D defines, so the bounds are support.h's (``harness_limits`` reads them; each model.c checks
+them against the generated MC_LIMIT_* at compile time). MRCOSIM_SANITIZE=1 in the environment
+builds with ASan+UBSan.
 """
 from __future__ import annotations
 
@@ -14,15 +14,13 @@ import shutil
 import subprocess
 from pathlib import Path
 
-from mrcosim.physics import limits
-
 PHYSICS = Path(__file__).resolve().parents[1] / "src" / "mrcosim" / "native" / "physics"
 SOURCES = ("support.c", "rng.c", "road.c", "vehicle.c")
 FLAGS = ("-shared", "-fPIC", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-std=c99",
          "-pedantic")
-LIMIT_NAMES = ("MAX_SUBSTEPS_PER_STEP", "ROAD_MAX_POINTS", "CSV_MAX_BYTES", "CSV_MAX_LINE")
 
 HARNESS = r"""
+#include <stddef.h>
 #include <stdlib.h>
 #include "support.h"
 #include "road.h"
@@ -55,6 +53,7 @@ void harness_allocator(MrcAllocator *a)
 long harness_live_blocks(void) { return live_blocks; }
 size_t harness_road_size(void) { return sizeof(MrcRoad); }
 size_t harness_rng_size(void) { return sizeof(MrcRandom); }
+size_t harness_road_rng_offset(void) { return offsetof(MrcRoad, rng); }
 void harness_limits(long long out[4])
 {
     out[0] = MAX_SUBSTEPS_PER_STEP;
@@ -86,18 +85,17 @@ class Allocator(ctypes.Structure):
     _fields_ = [("allocate", ctypes.c_void_p), ("release", ctypes.c_void_p), ("context", ctypes.c_void_p)]
 
 
-def compile_library(out_dir: Path, with_limits: bool = True) -> ctypes.CDLL:
+def compile_library(out_dir: Path) -> ctypes.CDLL:
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         raise RuntimeError("no C compiler (cc) on this machine")
     harness = out_dir / "harness.c"
     harness.write_text(HARNESS)
-    lib = out_dir / ("libphysics.so" if with_limits else "libphysics_fallback.so")
-    defines = [f"-D{name}={getattr(limits, name)}LL" for name in LIMIT_NAMES] if with_limits else []
+    lib = out_dir / "libphysics.so"
     # MRCOSIM_SANITIZE=1: build with ASan+UBSan (run pytest with the ASan runtime in LD_PRELOAD)
     sanitize = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-fno-omit-frame-pointer", "-g"] \
         if os.environ.get("MRCOSIM_SANITIZE") == "1" else []
-    cmd = [cc, *FLAGS, *sanitize, *defines, "-I", str(PHYSICS), "-o", str(lib),
+    cmd = [cc, *FLAGS, *sanitize, "-I", str(PHYSICS), "-o", str(lib),
            *(str(PHYSICS / s) for s in SOURCES), str(harness), "-lm"]
     subprocess.run(cmd, check=True, capture_output=True, text=True)
     return declare(ctypes.CDLL(str(lib)))
@@ -147,6 +145,7 @@ def declare(lib: ctypes.CDLL) -> ctypes.CDLL:
         "harness_live_blocks": (ctypes.c_long, []),
         "harness_road_size": (ctypes.c_size_t, []),
         "harness_rng_size": (ctypes.c_size_t, []),
+        "harness_road_rng_offset": (ctypes.c_size_t, []),
         "harness_limits": (None, [ctypes.POINTER(ctypes.c_longlong)]),
     }
     for name, (restype, argtypes) in sigs.items():

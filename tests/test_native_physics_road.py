@@ -394,6 +394,24 @@ def test_restored_road_continues_bit_for_bit(lib, no_leak, case, how):
             restored.free()
 
 
+def test_serialized_state_bytes_are_reproducible(lib, no_leak):
+    """Same history, same bytes; and a restored road serializes to the bytes it came from."""
+    roads = [NativeRoad(lib, CASES["iso8608-default"]) for _ in range(2)]
+    restored = None
+    try:
+        for r in roads:
+            r.height(300.0)     # several capacity doublings
+        data = roads[0].serialize()
+        assert roads[1].serialize() == data
+        restored = NativeRoad.deserialize(lib, data)
+        assert restored.serialize() == data
+    finally:
+        for r in roads:
+            r.free()
+        if restored is not None:
+            restored.free()
+
+
 def test_deserialize_refuses_damaged_state(lib, no_leak):
     c = NativeRoad(lib, CASES["iso8608-default"])
     try:
@@ -401,17 +419,20 @@ def test_deserialize_refuses_damaged_state(lib, no_leak):
         data = c.serialize()
     finally:
         c.free()
-    for bad in (b"", data[:-8], data + b"\0" * 8, b"x" + data[1:]):
+    # the generator's word index (after MrcRandom's 624 words; the blob starts with 8 + 8 header bytes)
+    bad_index = bytearray(data)
+    at = 16 + lib.harness_road_rng_offset() + 4 * 624
+    bad_index[at:at + 4] = struct.pack("=i", -5)
+    for bad in (b"", data[:-8], data + b"\0" * 8, b"x" + data[1:], bytes(bad_index)):
         with pytest.raises(ValueError, match="^road state: "):
             NativeRoad.deserialize(lib, bad)
 
 
 # ------------------------------------------------------------------ bounds are limits.py's
 
-def test_fallback_limits_are_limits_py(tmp_path):
-    fallback = compile_library(tmp_path, with_limits=False)
+def test_support_h_limits_are_limits_py(lib):
     out = (ctypes.c_longlong * 4)()
-    fallback.harness_limits(out)
+    lib.harness_limits(out)
     assert list(out) == [limits.MAX_SUBSTEPS_PER_STEP, limits.ROAD_MAX_POINTS, limits.CSV_MAX_BYTES,
                          limits.CSV_MAX_LINE]
 
@@ -429,6 +450,7 @@ GOOD_CSV = {
     "header-later": "\n\n,\ndistance,height\n0,0\n1,1\n",
     "nul-in-other-column": "distance,height,x\n0,0,a\x00b\n1,1,\x00\n",
     "unterminated-quote-at-end": 'distance,height\n0,0\n1,"2',
+    "long-cells": "distance,height\n0." + "0" * 300 + "1,1\n" + "1" * 200 + ",-" + "9" * 50 + "e-60\n",
 }
 
 BAD_CSV = {

@@ -138,7 +138,7 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
         return mc_fail(inst, "road state: saved for another profile");
     }
     mrc_road_free(&m->road);
-    m->road = restored;
+    memcpy(&m->road, &restored, sizeof restored);
     m->t = t;
     return MC_OK;
 }

@@ -273,6 +273,8 @@ static int grid_segment(MrcRoad *road, double s, size_t *j, double *frac, char *
     double x = s / road->spatial_step, jf;
     if (isinf(x))
         return fail(message, size, "cannot convert float infinity to integer");
+    if (!(x >= 0.0))   /* s > 0 and ds > 0 make x >= 0; kept so no state makes the index below undefined */
+        return fail(message, size, "road state: inconsistent grid step");
     jf = trunc(x);
     if (jf + 1.0 >= (double)road->grid_length) {
         if (grid_extend(road, jf + 1.0, message, size) != 0)
@@ -310,8 +312,6 @@ typedef struct {
 
 static void csv_message(char *message, size_t size, const char *name, const char *detail)
 {
-    char repr[MRC_MESSAGE_SIZE / 2];
-    (void)repr;
     mrc_format(message, size, "csv.file '%s': %s", name, detail);
 }
 
@@ -651,16 +651,15 @@ static int ascii_lower_equals(const unsigned char *b, size_t n, const char *word
  * [e [sign] digits], single underscores between digits, or inf, infinity, nan
  * (any case). Read by strtod in the C locale's spelling of the decimal point.
  * (Python also accepts non-ASCII decimal digits; they are refused here.) */
-static int parse_python_float(const unsigned char *b, size_t n, double *value)
+static int parse_python_float(const unsigned char *b, size_t n, char *text, size_t text_size, double *value)
 {
-    char text[128];
     size_t i = 0, k = 0, digits = 0;
     const char *point = localeconv()->decimal_point;
     const unsigned char *word;
     size_t word_length;
     int negative = 0;
-    if (n == 0 || n > 100)
-        return n > 100 ? parse_python_float(b, 0, value) : -1;
+    if (n == 0 || n + 8 + strlen(point) > text_size)
+        return -1;
     if (b[0] == '+' || b[0] == '-') {
         negative = b[0] == '-';
         i = 1;
@@ -696,7 +695,7 @@ static int parse_python_float(const unsigned char *b, size_t n, double *value)
         if (i < n && b[i] == '.') {
             size_t p;
             i++;
-            for (p = 0; point[p] != '\0' && k < sizeof text - 8; p++)
+            for (p = 0; point[p] != '\0'; p++)
                 text[k++] = point[p];
             DIGITS();
             if (integer_digits == 0 && digits == 0)
@@ -736,7 +735,8 @@ static int csv_load(MrcRoad *road, const char *name, char *message, size_t size)
 {
     CsvReader r;
     unsigned char *text = NULL;
-    size_t length = 0, position = 0, row = 0, i_d = 0, i_h = 0, samples = 0, capacity = 0;
+    size_t length = 0, position = 0, row = 0, i_d = 0, i_h = 0, samples = 0, capacity = 0, scratch_size;
+    char *scratch = NULL;
     int have_header = 0, rc;
     double *distances = NULL, *heights = NULL;
     char detail[MRC_MESSAGE_SIZE / 2];
@@ -748,7 +748,12 @@ static int csv_load(MrcRoad *road, const char *name, char *message, size_t size)
     r.name = name;
     r.allocator = &road->allocator;
     r.buffer = (unsigned char *)allocate(&road->allocator, length + 1, 1);
-    if (r.buffer == NULL) {
+    /* a cell as strtod reads it: at most the cell, a sign, a longer decimal point, the NUL */
+    scratch_size = length + 16 + strlen(localeconv()->decimal_point);
+    scratch = (char *)allocate(&road->allocator, scratch_size, 1);
+    if (r.buffer == NULL || scratch == NULL) {
+        release(&road->allocator, scratch);
+        csv_free_reader(&r);
         release(&road->allocator, text);
         return out_of_memory(message, size, "the CSV file");
     }
@@ -757,6 +762,7 @@ static int csv_load(MrcRoad *road, const char *name, char *message, size_t size)
         samples++;
     if (rc != 0) {
         csv_free_reader(&r);
+        release(&road->allocator, scratch);
         release(&road->allocator, text);
         if (rc == -2) {
             mrc_format(detail, sizeof detail, "cannot read: field larger than field limit (%d)", CSV_FIELD_LIMIT);
@@ -828,7 +834,7 @@ static int csv_load(MrcRoad *road, const char *name, char *message, size_t size)
                     n = r.field_length[columns[c]];
                     strip(&b, &n);
                 }
-                if (parse_python_float(b, n, &values[c]) != 0) {
+                if (parse_python_float(b, n, scratch, scratch_size, &values[c]) != 0) {
                     mrc_format(detail, sizeof detail, "row %lu: %s is not a number", (unsigned long)row, labels[c]);
                     csv_message(message, size, name, detail);
                     rc = -1;
@@ -869,6 +875,7 @@ static int csv_load(MrcRoad *road, const char *name, char *message, size_t size)
     }
 done:
     csv_free_reader(&r);
+    release(&road->allocator, scratch);
     release(&road->allocator, text);
     if (rc != 0) {
         release(&road->allocator, distances);
@@ -1273,8 +1280,9 @@ static int copy_arrays(MrcRoad *dst, MrcRoad *src_view, char *message, size_t si
 
 int mrc_road_copy(MrcRoad *dst, const MrcRoad *src, char *message, size_t size)
 {
-    MrcRoad view = *src;
-    *dst = *src;
+    MrcRoad view;
+    memcpy(&view, src, sizeof view);   /* memcpy, not assignment: padding bytes stay as they were (zero) */
+    memcpy(dst, src, sizeof *dst);
     return copy_arrays(dst, &view, message, size);
 }
 
@@ -1302,12 +1310,14 @@ int mrc_road_serialize(const MrcRoad *road, unsigned char *buffer, size_t size)
     at += sizeof struct_size;
     {
         /* no addresses in a state blob: the arrays follow, the allocator is the loader's */
-        MrcRoad scalars = *road;
+        MrcRoad scalars;
+        memcpy(&scalars, road, sizeof scalars);
         OwnedArray own[OWNED_ARRAYS];
         size_t k, m = owned_arrays(&scalars, own);
         for (k = 0; k < m; k++)
             *own[k].pointer = NULL;
         memset(&scalars.allocator, 0, sizeof scalars.allocator);
+        scalars.grid_capacity = 0;   /* a property of this process's memory, not of the state */
         memcpy(buffer + at, &scalars, sizeof(MrcRoad));
         at += sizeof(MrcRoad);
     }
@@ -1340,14 +1350,16 @@ int mrc_road_deserialize(MrcRoad *road, const unsigned char *buffer, size_t size
         (view.profile == MRC_ROAD_ISO8608) != (view.grid_length >= 1) ||
         (view.profile == MRC_ROAD_ISO8608_SINES) != (view.count >= 1) ||
         (view.profile == MRC_ROAD_CSV) != (view.samples >= 2) ||
-        view.count > (size_t)-1 / (8 * sizeof(double)) || view.samples > (size_t)-1 / (8 * sizeof(double)))
+        view.count > (size_t)-1 / (8 * sizeof(double)) || view.samples > (size_t)-1 / (8 * sizeof(double)) ||
+        view.rng.index < 0 || view.rng.index > MRC_MT_N || (view.rng.has_gauss_next != 0 && view.rng.has_gauss_next != 1) ||
+        (view.profile == MRC_ROAD_ISO8608 && !(view.spatial_step > 0.0 && isfinite(view.spatial_step))))
         return fail(message, message_size, "road state: inconsistent serialized state");
     n = owned_arrays(&view, arrays);
     for (i = 0; i < n; i++)
         need += arrays[i].length * sizeof(double);
     if (need != size)
         return fail(message, message_size, "road state: serialized size does not match its contents");
-    *road = view;
+    memcpy(road, &view, sizeof *road);
     road->allocator = *allocator;
     {
         OwnedArray to[OWNED_ARRAYS];
