@@ -235,6 +235,16 @@ def _queries(seed: int) -> list[float]:
     return qs
 
 
+def assert_same_refusal(python_call, native_call, wording=str):
+    """Both flavours refuse; the native message is the Python one (as ``wording`` turns it)."""
+    with pytest.raises((ValueError, ArithmeticError)) as py_error:
+        python_call()
+    with pytest.raises(ValueError) as c_error:
+        native_call()
+    assert str(c_error.value) == wording(str(py_error.value))
+    assert "\n" not in str(c_error.value)
+
+
 def _worst(pairs):
     return max((relative_difference(a, b) for a, b in pairs), default=0.0)
 
@@ -319,11 +329,7 @@ BAD = {
 @pytest.mark.parametrize("case", sorted(BAD))
 def test_bad_parameters_give_the_python_message(lib, no_leak, case):
     params = BAD[case]
-    with pytest.raises(ValueError) as py_error:
-        make_road(None, params)
-    with pytest.raises(ValueError) as c_error:
-        NativeRoad(lib, params)
-    assert str(c_error.value) == str(py_error.value)
+    assert_same_refusal(lambda: make_road(None, params), lambda: NativeRoad(lib, params))
 
 
 @pytest.mark.parametrize("query", ["height", "slope"])
@@ -332,11 +338,7 @@ def test_bad_parameters_give_the_python_message(lib, no_leak, case):
 def test_non_finite_distance_gives_the_python_message(lib, no_leak, profile, s, query):
     py, c = make_road(profile, {}), NativeRoad(lib, {"profile": profile})
     try:
-        with pytest.raises(ValueError) as py_error:
-            getattr(py, query)(s)
-        with pytest.raises(ValueError) as c_error:
-            getattr(c, query)(s)
-        assert str(c_error.value) == str(py_error.value)
+        assert_same_refusal(lambda: getattr(py, query)(s), lambda: getattr(c, query)(s))
     finally:
         c.free()
 
@@ -348,11 +350,7 @@ def test_grid_bound_refuses_naming_the_distance(lib, no_leak, monkeypatch, s):
     params = {"profile": "iso8608", "iso.spatial_step": 0.02 if s < 1e299 else 1.0}
     py, c = make_road(None, params), NativeRoad(lib, params)
     try:
-        with pytest.raises(ValueError) as py_error:
-            py.height(s)
-        with pytest.raises(ValueError) as c_error:
-            c.height(s)
-        assert str(c_error.value) == str(py_error.value)
+        assert_same_refusal(lambda: py.height(s), lambda: c.height(s))
         assert c.height(1.0) == py.height(1.0)      # still usable after the refusal
     finally:
         c.free()
@@ -362,11 +360,7 @@ def test_grid_distance_overflow_is_refused_like_python(lib, no_leak):
     params = {"profile": "iso8608", "iso.spatial_step": 1e-300}
     py, c = make_road(None, params), NativeRoad(lib, params)
     try:
-        with pytest.raises(OverflowError) as py_error:
-            py.slope(1e300)
-        with pytest.raises(ValueError) as c_error:
-            c.slope(1e300)
-        assert str(c_error.value) == str(py_error.value)
+        assert_same_refusal(lambda: py.slope(1e300), lambda: c.slope(1e300))
     finally:
         c.free()
 
@@ -506,23 +500,14 @@ def test_csv_profile_matches_python(lib, no_leak, tmp_path, case):
 @pytest.mark.parametrize("case", sorted(BAD_CSV))
 def test_bad_csv_gives_the_python_message_without_file_text(lib, no_leak, tmp_path, case):
     params = {"profile": "csv", "csv.file": _write(tmp_path, BAD_CSV[case])}
-    with pytest.raises(ValueError) as py_error:
-        make_road(None, params)
-    with pytest.raises(ValueError) as c_error:
-        NativeRoad(lib, params)
-    assert str(c_error.value) == _unechoed(str(py_error.value))
-    assert "\n" not in str(c_error.value)
+    assert_same_refusal(lambda: make_road(None, params), lambda: NativeRoad(lib, params), _unechoed)
 
 
 def test_csv_field_limit_is_pythons(lib, no_leak, tmp_path):
     line = "x" * 4000
     text = 'distance,height\n0,"' + "\n".join([line] * 34) + '"\n1,1\n'
     params = {"profile": "csv", "csv.file": _write(tmp_path, text)}
-    with pytest.raises(ValueError) as py_error:
-        make_road(None, params)
-    with pytest.raises(ValueError) as c_error:
-        NativeRoad(lib, params)
-    assert str(c_error.value) == str(py_error.value)
+    assert_same_refusal(lambda: make_road(None, params), lambda: NativeRoad(lib, params))
 
 
 @pytest.mark.parametrize("kind", ["missing", "directory"])
@@ -531,11 +516,7 @@ def test_unreadable_csv_gives_the_python_message(lib, no_leak, tmp_path, kind):
     if kind == "directory":
         path.mkdir()
     params = {"profile": "csv", "csv.file": str(path)}
-    with pytest.raises(ValueError) as py_error:
-        make_road(None, params)
-    with pytest.raises(ValueError) as c_error:
-        NativeRoad(lib, params)
-    assert str(c_error.value) == str(py_error.value)
+    assert_same_refusal(lambda: make_road(None, params), lambda: NativeRoad(lib, params))
 
 
 @pytest.mark.parametrize("raw, expected", [
