@@ -27,6 +27,7 @@
  *   sget sset sfree         fmi2GetFMUstate (into the one held state, reused) / Set / Free
  *   ser deser               serialize the held state into a buffer (size query, then serialize) /
  *                           deserialize the buffer into the held state (freed first)
+ *   trunc=N flip=OFFSET     damage the buffer for deser: drop its last N bytes / invert one byte
  *
  * The host tracks the communication point: setup sets it, each accepted step advances it, sset and
  * deser restore the value saved with the state. Rows use %.17g: bit-exact comparisons are possible.
@@ -322,7 +323,26 @@ static int run(Host *h, char *cmd, int *host_error) {
         if (st <= fmi2Warning) h->state_time = h->buffer_time;
         return st;
     }
+    if (strncmp(cmd, "trunc=", 6) == 0) {
+        size_t n = (size_t)strtoul(cmd + 6, NULL, 10);
+        h->buffer_size = n < h->buffer_size ? h->buffer_size - n : 0;
+        return fmi2OK;
+    }
+    if (strncmp(cmd, "flip=", 5) == 0) {
+        size_t at = (size_t)strtoul(cmd + 5, NULL, 10);
+        if (at >= h->buffer_size) return -1;
+        h->buffer[at] = (char)~h->buffer[at];
+        return fmi2OK;
+    }
     return -1;
+}
+
+static void cleanup(Host *h) {
+    if (h->c && h->state) h->api.free_state(h->c, &h->state);
+    if (h->c) h->api.free_instance(h->c);
+    h->c = NULL;
+    free(h->buffer);
+    h->buffer = NULL;
 }
 
 int main(int argc, char **argv) {
@@ -340,11 +360,12 @@ int main(int argc, char **argv) {
         int host_error = 0, st;
         if (refused) argv[a][len - 1] = '\0';
         st = run(&h, argv[a], &host_error);
-        if (st < 0) { fprintf(stderr, "command %d '%s': not understood here\n", a - first - 1, argv[a]); return 2; }
-        if (host_error) return host_error;
+        if (st < 0) { fprintf(stderr, "command %d '%s': not understood here\n", a - first - 1, argv[a]); cleanup(&h); return 2; }
+        if (host_error) { cleanup(&h); return host_error; }
         if (refused ? st < fmi2Error : st > fmi2Warning) {
             fprintf(stderr, "command %d '%s%s': status %d, expected %s\n", a - first - 1, argv[a], refused ? "!" : "",
                     st, refused ? "a refusal (fmi2Error or worse)" : "fmi2OK or fmi2Warning");
+            cleanup(&h);   /* so a leak report does not bury this message */
             return 4;
         }
         fflush(stdout);

@@ -1,0 +1,347 @@
+"""Every native FMU and variant under AddressSanitizer, LeakSanitizer and UBSan: no error, no leak.
+
+Each FMU's ``sources/`` (taken from the built archive: the FMI layer, model.c, the physics, the
+generated model_vars.h) is compiled with ``gcc -fsanitize=address,undefined`` into ONE executable
+together with ``native/fmu_script_host.c`` (``-DFMU_HOST_STATIC``: no dlopen, so the sanitizers see
+every frame). The host runs FMI call sequences given on its command line and checks each call's
+status (accepted, or refused with fmi2Error); ASAN_OPTIONS=detect_leaks=1 and
+UBSAN_OPTIONS=halt_on_error=1 make any finding a non-zero exit. The host also counts the blocks
+the FMU holds from allocateMemory: none may remain after the last fmi2FreeInstance.
+
+Sequences, every FMU and variant: a normal run with debug logging on (parameters, inputs changed
+between steps, FMU state get/set, serialize/deserialize, damaged serialized states refused,
+getters of every parameter, terminate, reset, a second run), a non-finite value (NaN, +inf) on
+each input (the step is refused and the instance stays in the error state until fmi2Reset),
+value-reference and type errors, fmi2FreeInstance without fmi2Terminate. Per FMU: a wrong GUID,
+calls before initialization, and invalid parameters at fmi2ExitInitializationMode (for the Road
+also missing and malformed CSV files: not a number, decreasing distance, empty, header only, a
+line longer than CSV_MAX_LINE, invalid UTF-8).
+"""
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import zipfile
+from pathlib import Path
+
+import pytest
+from fmpy import read_model_description
+
+from mrcosim.build import all_specs
+from mrcosim.native import toolchain
+from mrcosim.physics import limits
+
+SCRIPT_HOST = Path(toolchain.__file__).parent / "fmu_script_host.c"
+SPECS = all_specs()
+FMU_NAMES = sorted(SPECS)
+H = 1e-3
+SANITIZE_FLAGS = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1", "-g", "-fno-omit-frame-pointer",
+                  "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-ffp-contract=off")
+SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:halt_on_error=1:abort_on_error=0:detect_stack_use_after_return=1",
+                 "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1",
+                 "LSAN_OPTIONS": "report_objects=1"}
+SANITIZER_WORDS = ("AddressSanitizer", "LeakSanitizer", "runtime error:", "UndefinedBehaviorSanitizer")
+
+# Variants: (id, parameter values). "{csv}" is replaced by a valid road CSV file.
+VARIANTS = {
+    "Road": [("iso8608", {"roughness_class": "D", "seed": 3}),
+             ("iso8608_sines", {"profile": "iso8608_sines", "sines.count": 25}),
+             ("bump", {"profile": "bump", "bump.position": 0.05, "speed": 10.0}),
+             ("sine", {"profile": "sine"}),
+             ("csv", {"profile": "csv", "csv.file": "{csv}"})],
+    "Vehicle": [("default", {"body_displacement": 0.001})],   # an exact output set before initialization
+    "Damper": [("tanh", {}), ("tanh-lag", {"lag.time_constant": 0.004}), ("bouc_wen", {"variant": "bouc_wen"}),
+               ("bingham", {"variant": "bingham"}), ("linear", {"variant": "linear"})],
+    "Controller": [(law, {"variant": law}) for law in SPECS["Controller"].variants],
+    "Actuator": [("default", {"cycles_per_level": 1})],
+}
+INPUTS = {   # two sets of finite inputs, alternated between steps
+    "Vehicle": ({"road_height": 0.01, "road_velocity": 0.1, "damper_force": 80.0,
+                 "damper_force_velocity_gradient": 1500.0},
+                {"road_height": -0.004, "road_velocity": -0.3, "damper_force": -250.0,
+                 "damper_force_velocity_gradient": 900.0}),
+    "Damper": ({"suspension_deflection": 0.002, "suspension_velocity": 0.05, "current": 0.2},
+               {"suspension_deflection": -0.003, "suspension_velocity": -0.2, "current": 0.7}),  # 0.7 A: clamped
+    "Controller": ({"body_acceleration": 0.8, "body_velocity": 0.12, "wheel_velocity": -0.05,
+                    "suspension_deflection": 0.004, "suspension_velocity": 0.17},
+                   {"body_acceleration": -1.5, "body_velocity": -0.2, "wheel_velocity": 0.3,
+                    "suspension_deflection": -0.002, "suspension_velocity": -0.4}),
+}
+CSV_OK = "distance,height\n0,0\n0.5,0.002\n1.0,-0.001\n2.5,0.004\n"
+BAD_CSV = {   # file name -> content
+    "not_a_number.csv": "distance,height\n0,0\n1.0,abc\n",
+    "decreasing.csv": "distance,height\n0,0\n1.0,0.01\n0.5,0.0\n",
+    "empty.csv": "",
+    "header_only.csv": "distance,height\n",
+    "no_height.csv": "distance,depth\n0,0\n1,1\n",
+    "long_line.csv": "distance,height\n0,0\n1," + "1" * (limits.CSV_MAX_LINE + 10) + "\n",
+    "not_utf8.csv": b"distance,height\n0,0\n1,\xff\xfe\n",
+}
+# FMU -> (id, parameter values, words the refusal message must contain)
+INVALID = {
+    "Road": [("roughness_class", {"roughness_class": "Z"}, ("'roughness_class'", "'Z'")),
+             ("profile", {"profile": "gravel"}, ("'gravel'",)),
+             ("csv-missing", {"profile": "csv", "csv.file": "{dir}/missing.csv"}, ("missing.csv",)),
+             *[(f"csv-{Path(n).stem}", {"profile": "csv", "csv.file": "{dir}/" + n}, (n,)) for n in BAD_CSV]],
+    "Vehicle": [("ms", {"ms": -1.0}, ("'ms'", "-1.0"))],
+    "Damper": [("variant", {"variant": "foo"}, ("'foo'",)),
+               ("linear.c", {"variant": "linear", "linear.c": -1.0}, ("'linear.c'", "-1.0"))],
+    "Controller": [("variant", {"variant": "fuzzy_logic"}, ("'fuzzy_logic'",))],
+    "Actuator": [("currents", {"currents": "0 x"}, ("'currents'", "'0 x'")),
+                 ("amplitude", {"amplitude": -1.0}, ("'amplitude'", "-1.0"))],
+}
+VARIANT_CASES = [(name, vid) for name in FMU_NAMES for vid, _ in VARIANTS[name]]
+VARIANT_IDS = [f"{n}-{v}" for n, v in VARIANT_CASES]
+INPUT_CASES = [(name, vid) for name, vid in VARIANT_CASES if name in INPUTS]
+INVALID_CASES = [(name, iid) for name in FMU_NAMES for iid, _, _ in INVALID[name]]
+
+
+def test_tables_cover_every_fmu_and_variant():
+    assert sorted(VARIANTS) == sorted(INVALID) == FMU_NAMES
+    assert sorted(INPUTS) == sorted(n for n in SPECS if SPECS[n].by_causality("input"))
+    for name, spec in SPECS.items():
+        if spec.variant_key:
+            default = next(v.start for v in spec.variables if v.name == spec.variant_key)
+            used = {values.get(spec.variant_key, default) for _, values in VARIANTS[name]}
+            assert used == set(spec.variants), name
+
+
+# ------------------------------------------------------------------ sanitizers work on this machine
+
+CANARY = r"""
+#include <limits.h>
+#include <stdlib.h>
+#include <string.h>
+int main(int argc, char **argv) {
+    if (strcmp(argv[1], "leak") == 0) { char *p = malloc(77); p[0] = 1; p = NULL; return 0; }
+    if (strcmp(argv[1], "overflow") == 0) { int x = INT_MAX - 1 + argc; return x + 1 > 0; }
+    if (strcmp(argv[1], "heap") == 0) { char *p = malloc(4); int v = p[argc + 3]; free(p); return v; }
+    return 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def gcc() -> str:
+    found = shutil.which("gcc")
+    if found is None:
+        pytest.fail("gcc is needed: the sanitizer tests compile with gcc -fsanitize=address,undefined")
+    return found
+
+
+@pytest.mark.parametrize("fault,words", [("leak", "LeakSanitizer"), ("overflow", "runtime error"),
+                                         ("heap", "heap-buffer-overflow")])
+def test_the_sanitizers_catch_a_planted_fault_here(gcc, tmp_path, fault, words):
+    # LeakSanitizer needs to stop the process's threads (ptrace-like); some containers forbid it
+    (tmp_path / "canary.c").write_text(CANARY, encoding="utf-8")
+    exe = tmp_path / "canary"
+    flags = [f for f in SANITIZE_FLAGS if f not in ("-Werror", "-O1")] + ["-O0"]
+    subprocess.run([gcc, *flags, "-o", str(exe), str(tmp_path / "canary.c")], check=True, capture_output=True)
+    done = subprocess.run([str(exe), fault], capture_output=True, text=True, env={**os.environ, **SANITIZER_ENV},
+                          timeout=60)
+    assert done.returncode != 0 and words in done.stderr, done.stderr[-2000:]
+    clean = subprocess.run([str(exe), "none"], capture_output=True, text=True, env={**os.environ, **SANITIZER_ENV})
+    assert clean.returncode == 0, clean.stderr
+
+
+# ------------------------------------------------------------------ the sanitized hosts
+
+class Hosts(dict):
+    """FMU name -> (sanitized executable, model description), compiled on first use."""
+
+    def __init__(self, fmu_dir: Path, root: Path, gcc: str):
+        super().__init__()
+        self.fmu_dir, self.root, self.gcc = fmu_dir, root, gcc
+
+    def __missing__(self, name: str):
+        folder = self.root / name
+        with zipfile.ZipFile(self.fmu_dir / f"{name}.fmu") as zf:
+            sources = [n for n in zf.namelist() if n.startswith("sources/") and not n.endswith("/")]
+            assert sources, f"{name}.fmu has no sources/"
+            for item in sources + ["modelDescription.xml"]:
+                target = folder / item
+                target.parent.mkdir(parents=True, exist_ok=True)
+                target.write_bytes(zf.read(item))
+        src = folder / "sources"
+        exe = folder / f"{name}_sanitized"
+        cmd = [self.gcc, *SANITIZE_FLAGS, "-DFMU_HOST_STATIC", f"-I{src}", "-o", str(exe),
+               *sorted(str(p) for p in src.glob("*.c")), str(SCRIPT_HOST), "-lm"]
+        done = subprocess.run(cmd, capture_output=True, text=True)
+        assert done.returncode == 0, f"sanitized build of {name} failed:\n{done.stderr[-3000:]}"
+        self[name] = (exe, read_model_description(str(folder / "modelDescription.xml")), folder)
+        return self[name]
+
+
+@pytest.fixture(scope="module")
+def hosts(native_fmu_dir, tmp_path_factory, gcc) -> Hosts:
+    return Hosts(native_fmu_dir, tmp_path_factory.mktemp("sanitized"), gcc)
+
+
+@pytest.fixture(scope="module")
+def csv_dir(tmp_path_factory) -> Path:
+    folder = tmp_path_factory.mktemp("road-csv")
+    (folder / "ok.csv").write_text(CSV_OK, encoding="utf-8")
+    for name, content in BAD_CSV.items():
+        (folder / name).write_bytes(content if isinstance(content, bytes) else content.encode("utf-8"))
+    return folder
+
+
+class Script:
+    """Commands for fmu_script_host built from the model description (see its file comment)."""
+
+    def __init__(self, md, csv_dir: Path):
+        self.md, self.csv_dir = md, csv_dir
+        self.var = {v.name: v for v in md.modelVariables}
+        self.outputs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+        self.commands: list[str] = []
+
+    def value(self, name: str, value) -> str:
+        var = self.var[name]
+        if isinstance(value, str):
+            value = value.replace("{csv}", str(self.csv_dir / "ok.csv")).replace("{dir}", str(self.csv_dir))
+        kind = {"Real": "r", "Integer": "i", "Boolean": "b", "String": "s", "Enumeration": "i"}[var.type]
+        text = repr(float(value)) if var.type == "Real" else str(int(value)) if var.type != "String" else value
+        return f"{kind}:{var.valueReference}={text}"
+
+    def add(self, *commands: str) -> "Script":
+        self.commands += commands
+        return self
+
+    def set(self, values: dict) -> "Script":
+        return self.add(*(self.value(k, v) for k, v in values.items()))
+
+    def initialized(self, parameters: dict, inputs: dict | None = None) -> "Script":
+        return self.add("inst", "setup=0").set(parameters).add("enter").set(inputs or {}).add("exit")
+
+    def watch(self) -> "Script":
+        return self.add(*(f"o:{v.valueReference}" for v in self.outputs))
+
+
+def _run(exe: Path, md, commands: list[str]) -> tuple[list[list[str]], str]:
+    done = subprocess.run([str(exe), md.guid, "file:///nonexistent/resources", *commands], capture_output=True,
+                          text=True, env={**os.environ, **SANITIZER_ENV}, timeout=300)
+    failed = [line for line in done.stderr.splitlines() if line.startswith("command ")]
+    assert not failed, failed   # a call whose status was not the expected one (named by its position)
+    found = [w for w in SANITIZER_WORDS if w in done.stderr]
+    assert not found, f"sanitizer findings {found}:\n{done.stderr[-4000:]}"
+    assert done.returncode == 0, f"exit {done.returncode}:\n{done.stderr[-3000:]}"
+    assert "allocateMemory blocks not freed: 0" in done.stderr
+    rows = [line.split(",") for line in done.stdout.splitlines() if not line.startswith("g")]
+    return rows, done.stderr
+
+
+GETTER = {"Real": "r", "Integer": "i", "Boolean": "b", "String": "s"}
+
+
+def _parameters(md) -> list:
+    return [v for v in md.modelVariables if v.causality == "parameter"]
+
+
+def _variant(name: str, vid: str) -> dict:
+    return dict(VARIANTS[name])[vid]
+
+
+@pytest.mark.parametrize("name,vid", VARIANT_CASES, ids=VARIANT_IDS)
+def test_normal_run_with_state_serialization_and_reset(hosts, csv_dir, name, vid):
+    exe, md, _ = hosts[name]
+    params = _variant(name, vid)
+    first, second = INPUTS.get(name, ({}, {}))
+    s = Script(md, csv_dir).add("inst", "log=1", "setup=0").set(params).add("enter").set(first).add("exit")
+    s.watch().add("row", "steps=10,0.001").set(second).add("steps=10,0.001").set(first)
+    s.add("sget", "steps=5,0.001", "sset", "steps=5,0.001", "ser", "deser", "sset", "steps=5,0.001", "sfree")
+    s.add(*(f"g{GETTER[v.type]}:{v.valueReference}" for v in _parameters(md)))
+    s.add("term", "reset", "setup=0").set(params).add("enter").set(first).add("exit", "steps=3,0.001")
+    # damaged serialized states are refused (the instance is then in the error state)
+    s.add("sget", "ser", "sfree", "trunc=1", "deser!", "free")
+    s.initialized(params, first).add("sget", "ser", "sfree", "flip=0", "deser!", "free")
+    s.initialized(params, first).add("sget", "ser", "sfree", "trunc=100000", "deser!", "free")
+    rows, _ = _run(exe, md, s.commands)
+    assert len(rows) == 1 + 10 + 10 + 5 + 5 + 5 + 3
+    values = [[float(x) for x in r] for r in rows]
+    assert all(math.isfinite(x) for r in values for x in r)
+    after_get, after_set, after_deser = rows[21:26], rows[26:31], rows[31:36]
+    assert after_set == after_get        # a restored state continues bit for bit
+    assert after_deser == after_get      # and a deserialized one too
+    assert rows[36:39] == rows[1:4]      # after fmi2Reset: the first run again
+
+
+INPUT_VALUE_CASES = [(n, v, x) for n, v in INPUT_CASES for x in ("nan", "inf", "-inf")]
+
+
+@pytest.mark.parametrize("name,vid,value", INPUT_VALUE_CASES, ids=[f"{n}-{v}-{x}" for n, v, x in INPUT_VALUE_CASES])
+def test_non_finite_input_on_every_input(hosts, csv_dir, name, vid, value):
+    exe, md, _ = hosts[name]
+    params = _variant(name, vid)
+    first, _ = INPUTS[name]
+    s = Script(md, csv_dir).watch()
+    inputs = [v for v in md.modelVariables if v.causality == "input"]
+    for var in inputs:
+        s.initialized(params, first).add("steps=2,0.001", f"r:{var.valueReference}={value}",
+                                         "steps=1,0.001!", "steps=1,0.001!", "row", "reset", "setup=0")
+        s.set(params).add("enter").set(first).add("exit", "steps=1,0.001", "free")
+    rows, log = _run(exe, md, s.commands)
+    assert len(rows) == 4 * len(inputs)
+    for k, var in enumerate(inputs):
+        before, held, again = rows[4 * k + 1], rows[4 * k + 2], rows[4 * k + 3]
+        assert held == before                     # the refused step changed nothing
+        assert again == rows[4 * k]               # after fmi2Reset the first step again
+        assert f"'{var.name}'" in log
+
+
+@pytest.mark.parametrize("name,vid", VARIANT_CASES, ids=VARIANT_IDS)
+def test_value_reference_and_type_errors(hosts, csv_dir, name, vid):
+    exe, md, _ = hosts[name]
+    params = _variant(name, vid)
+    bad = max(v.valueReference for v in md.modelVariables) + 1
+    real = next(v for v in md.modelVariables if v.type == "Real")
+    non_real = next((v for v in md.modelVariables if v.type != "Real"), None)
+    calls = [f"gr:{bad}", f"r:{bad}=1", f"i:{bad}=1", f"b:{bad}=1", f"s:{bad}=x", f"gs:{bad}", f"gr:4294967295",
+             f"gs:{real.valueReference}", f"s:{real.valueReference}=1", f"gi:{real.valueReference}"]
+    if non_real is not None:
+        calls += [f"gr:{non_real.valueReference}", f"r:{non_real.valueReference}=1"]
+    s = Script(md, csv_dir)
+    for call in calls:
+        s.initialized(params, INPUTS.get(name, ({},))[0]).add(call + "!", "reset", "free")
+    _, log = _run(exe, md, s.commands)
+    assert f"value reference {bad}" in log
+
+
+@pytest.mark.parametrize("name,vid", VARIANT_CASES, ids=VARIANT_IDS)
+def test_free_without_terminate_in_every_state(hosts, csv_dir, name, vid):
+    exe, md, _ = hosts[name]
+    params = _variant(name, vid)
+    s = Script(md, csv_dir).add("inst", "free", "inst", "setup=0").set(params).add("free")
+    s.add("inst", "setup=0").set(params).add("enter", "free")
+    s.initialized(params, INPUTS.get(name, ({},))[0]).add("steps=4,0.001", "free")
+    s.initialized(params, INPUTS.get(name, ({},))[0]).add("sget", "steps=2,0.001", "sfree", "term", "free")
+    _run(exe, md, s.commands)
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_wrong_guid_and_calls_before_initialization(hosts, csv_dir, name):
+    exe, md, _ = hosts[name]
+    s = Script(md, csv_dir).add("inst={00000000-0000-0000-0000-0000000000ff}!", "inst=!")
+    s.add("inst", "steps=1,0.001!", "reset", "free")
+    s.add("inst", "setup=0", "enter", "steps=1,0.001!", "reset", "free")
+    s.add("inst", "exit!", "reset", "free")
+    s.add("inst", "term!", "free")
+    s.add("inst", "setup=0", "enter", "exit", "enter!", "reset", "free")
+    s.add("inst", "setup=0", "enter", "exit", "steps=1,0!", "reset", "setup=0", "enter", "exit",
+          "steps=1,-0.001!", "reset", "setup=0", "enter", "exit", "steps=1,inf!", "free")
+    _, log = _run(exe, md, s.commands)
+    assert "{00000000-0000-0000-0000-0000000000ff}" in log
+
+
+@pytest.mark.parametrize("name,iid", INVALID_CASES, ids=[f"{n}-{i}" for n, i in INVALID_CASES])
+def test_invalid_parameter_is_refused_at_exit_initialization(hosts, csv_dir, name, iid):
+    exe, md, _ = hosts[name]
+    _, values, words = next(c for c in INVALID[name] if c[0] == iid)
+    first = INPUTS.get(name, ({},))[0]
+    s = Script(md, csv_dir).add("inst", "setup=0").set(values).add("enter").set(first).add("exit!", "reset")
+    s.add("setup=0", "enter").set(first).add("exit", "steps=2,0.001", "term", "free")
+    s.add("inst", "setup=0").set(values).add("enter", "exit!", "free")   # freed in the error state
+    _, log = _run(exe, md, s.commands)
+    refusals = [line for line in log.splitlines() if line.startswith("[host|3|") and all(w in line for w in words)]
+    assert refusals, log[-3000:]
