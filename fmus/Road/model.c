@@ -24,6 +24,10 @@ typedef char csv_max_line_is_limits_py[(CSV_MAX_LINE == MC_LIMIT_CSV_MAX_LINE) ?
 typedef struct {
     MrcRoad road;
     double t;   /* s: time of the outputs */
+    /* height and velocity at t as the step computed them (a sum of sinusoids costs 2*sines.count
+     * libm calls); a pure function of t, so dropping it on a state restore changes no bit */
+    int cached;
+    double height, velocity;
 } road_model;
 
 static void *road_allocate(void *context, size_t count, size_t size) {
@@ -79,16 +83,21 @@ int model_setup(mc_instance *inst) {
     m->t = mc_time(inst);
     /* the Python slave computes the first outputs inside its setup's error handling: same refusal */
     if (evaluate(m, m->t, &height, &velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
+    m->cached = 1;
+    m->height = height;
+    m->velocity = velocity;
     return MC_OK;
 }
 
 int model_outputs(mc_instance *inst) {
     road_model *m = inst->model;
     char error[MRC_MESSAGE_SIZE];
-    double height, velocity;
-    if (evaluate(m, m->t, &height, &velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
-    mc_set_real(inst, VR_road_height, height);
-    mc_set_real(inst, VR_road_velocity, velocity);
+    if (!m->cached) {
+        if (evaluate(m, m->t, &m->height, &m->velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
+        m->cached = 1;
+    }
+    mc_set_real(inst, VR_road_height, m->height);
+    mc_set_real(inst, VR_road_velocity, m->velocity);
     mc_set_real(inst, VR_distance, mrc_road_distance(&m->road, m->t));
     return MC_OK;
 }
@@ -99,6 +108,9 @@ int model_step(mc_instance *inst, double t, double h) {
     double height, velocity;
     if (evaluate(m, t + h, &height, &velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
     m->t = t + h;
+    m->cached = 1;
+    m->height = height;
+    m->velocity = velocity;
     return MC_OK;
 }
 
@@ -140,5 +152,6 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
     mrc_road_free(&m->road);
     memcpy(&m->road, &restored, sizeof restored);
     m->t = t;
+    m->cached = 0;
     return MC_OK;
 }

@@ -100,6 +100,8 @@ static void fsum_add(Fsum *f, double x)
             f->n = 0;
         } else if (f->n < FSUM_PARTIALS) {
             p[f->n++] = x;
+        } else {
+            f->overflow = 1;   /* more partials than binary exponents: cannot happen, never ignored */
         }
     }
 }
@@ -923,7 +925,7 @@ static int init_sines(MrcRoad *road, double n_min, double n_max, char *message, 
     road->edges[count] = n_max;
     mrc_random_seed(&road->rng, road->seed);
     {
-        Fsum *f = NULL;
+        Fsum f;
         for (i = 0; i < count; i++) {
             double lo = road->edges[i], hi = road->edges[i + 1];
             double n = sqrt(lo * hi);
@@ -933,16 +935,12 @@ static int init_sines(MrcRoad *road, double n_min, double n_max, char *message, 
             road->phases[i] = mrc_random_uniform(&road->rng, 0.0, 2.0 * PI);
             road->wavenumbers[i] = 2.0 * PI * n;
         }
-        f = (Fsum *)allocate(&road->allocator, 1, sizeof(Fsum));
-        if (f == NULL)
-            return out_of_memory(message, size, "the variance sum");
-        fsum_init(f);
+        fsum_init(&f);
         for (i = 0; i < count; i++)
-            fsum_add(f, road->amplitudes[i] * road->amplitudes[i]);
-        if (fsum_result(f, &road->variance) != 0)
+            fsum_add(&f, road->amplitudes[i] * road->amplitudes[i]);
+        if (fsum_result(&f, &road->variance) != 0)
             road->variance = NAN;
         road->variance = 0.5 * road->variance;
-        release(&road->allocator, f);
     }
     return 0;
 }
@@ -1093,24 +1091,19 @@ static long csv_segment(const MrcRoad *road, double s)
 
 static int sines_sum(const MrcRoad *road, double s, int derivative, double *out, char *message, size_t size)
 {
-    Fsum *f = (Fsum *)allocate(&road->allocator, 1, sizeof(Fsum));
+    Fsum f;   /* 17 kB of stack, uninitialised but for the counters: cheaper than any allocation */
     size_t i;
-    int rc;
-    if (f == NULL)
-        return out_of_memory(message, size, "the sum of sinusoids");
-    fsum_init(f);
+    fsum_init(&f);
     if (derivative)
         for (i = 0; i < road->count; i++)
-            fsum_add(f, road->amplitudes[i] * road->wavenumbers[i] *
-                            cos(road->wavenumbers[i] * s + road->phases[i]));
+            fsum_add(&f, road->amplitudes[i] * road->wavenumbers[i] *
+                             cos(road->wavenumbers[i] * s + road->phases[i]));
     else
         for (i = 0; i < road->count; i++)
-            fsum_add(f, road->amplitudes[i] * sin(road->wavenumbers[i] * s + road->phases[i]));
-    rc = fsum_result(f, out);
-    if (rc != 0)
-        fail(message, size, f->overflow ? "intermediate overflow in fsum" : "-inf + inf in fsum");
-    release(&road->allocator, f);
-    return rc;
+            fsum_add(&f, road->amplitudes[i] * sin(road->wavenumbers[i] * s + road->phases[i]));
+    if (fsum_result(&f, out) != 0)
+        return fail(message, size, f.overflow ? "intermediate overflow in fsum" : "-inf + inf in fsum");
+    return 0;
 }
 
 int mrc_road_height(MrcRoad *road, double s, double *height, char *message, size_t size)
