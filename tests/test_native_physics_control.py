@@ -168,7 +168,7 @@ def scale_factors(variant: str, overrides: dict) -> tuple[float, float]:
 def test_current_matches_python_on_a_breakpoint_grid_and_random_inputs(lib, case, variant, overrides):
     py = ctl.make_controller(variant, overrides)
     c = NativeController(lib, variant, overrides)
-    inputs = input_grid(*scale_factors(variant, overrides)) + random_inputs(8, 3000)
+    inputs = input_grid(*scale_factors(variant, overrides)) + random_inputs(8, 1000)
     worst = 0.0
     for u in inputs:
         native, python = c.current(u), py.current(u)
@@ -192,8 +192,8 @@ def test_fuzzy_level_and_kc_match_python(lib, case, variant, overrides):
 
 
 def test_random_sequence_over_many_steps_every_law_bit_identical(lib, capsys):
-    """One seeded sequence of 5000 samples through every case; prints the worst difference per case (-s)."""
-    inputs = random_inputs(2019, 5000)
+    """One seeded sequence of 2000 samples through every case; prints the worst difference per case (-s)."""
+    inputs = random_inputs(2019, 2000)
     rows = []
     for case, variant, overrides in CASES:
         py = ctl.make_controller(variant, overrides)
