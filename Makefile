@@ -14,11 +14,12 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# Both flavours: build/fmus/native/ (C, the default the scenarios run) and build/fmus/python/.
 build: $(STAMP)
-	$(BIN)/mrcosim build
+	$(BIN)/mrcosim build --kind all
 
 run: $(STAMP)
-	$(BIN)/mrcosim build
+	$(BIN)/mrcosim build --kind all
 	$(BIN)/mrcosim catalogue
 	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import shutil
 import zipfile
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
@@ -26,7 +27,7 @@ from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.util import read_csv, read_ref_opt_file
 
-from fmu_harness import SPECS, Instance, cases, random_inputs, resolve, run_sequence, scaled_error
+from fmu_harness import INPUT_RANGES, SPECS, Instance, cases, random_inputs, resolve, run_sequence, scaled_error
 from mrcosim import build, crosscheck
 from mrcosim.exchange import compliance
 
@@ -98,8 +99,10 @@ def test_native_capabilities_and_sources(native_fmu_dir, name):
     assert cs.canGetAndSetFMUstate is True and cs.canSerializeFMUstate is True
     with zipfile.ZipFile(path) as zf:
         names = zf.namelist()
+        root = ElementTree.fromstring(zf.read("modelDescription.xml"))
     c_files = sorted(n[len("sources/"):] for n in names if n.startswith("sources/") and n.endswith(".c"))
-    assert sorted(cs.sources) == c_files
+    listed = [f.get("name") for f in root.findall("./CoSimulation/SourceFiles/File")]
+    assert sorted(listed) == c_files
     assert {"fmi2_cs.c", "model.c"} <= set(c_files)
     for header in ("model.h", "model_vars.h", "fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"):
         assert f"sources/{header}" in names
@@ -134,15 +137,24 @@ def test_model_vars_header_lists_every_variable(name):
 # ------------------------------------------------------------------ the C host: no Python in the process
 
 @pytest.mark.parametrize("name,label,params", CASES, ids=CASE_IDS)
-def test_c_host_runs_native(c_host, native_fmu_dir, tmp_path, road_csv, name, label, params):
+def test_c_host_runs_native(c_host, native_fmu_dir, unzipped, tmp_path, road_csv, name, label, params):
+    """The C host (its environment without libpython) prints what the same binary gives in this
+    process on the host's grid t_k = k*h, bit for bit."""
     path = native_fmu_dir / f"{name}.fmu"
     settings = resolve(params, road_csv)
     rows, outputs = compliance.run_c_host(c_host, path, settings, 0.2, 1e-3, tmp_path)
     assert rows.shape == (201, 1 + len(outputs))
     assert np.all(np.isfinite(rows))
-    reference = simulate_fmu(str(path), stop_time=0.2, output_interval=1e-3, start_values=settings)
-    for i, out in enumerate(outputs, start=1):
-        assert np.array_equal(rows[:, i], reference[out]), out
+    inst = _instance(unzipped, "native", name, "host")
+    try:
+        inst.initialize(settings)
+        here = [inst.fmu.getReal([inst.vr[o] for o in outputs])]
+        for k in range(200):
+            inst.fmu.doStep(k * 1e-3, 1e-3)
+            here.append(inst.fmu.getReal([inst.vr[o] for o in outputs]))
+    finally:
+        inst.close()
+    assert np.array_equal(rows[:, 1:], np.array(here))
 
 
 # ------------------------------------------------------------------ FMU state
@@ -448,3 +460,52 @@ def test_parity_on_random_inputs(unzipped, road_csv, name, label, params, seed):
     exact = bool(np.array_equal(results["native"], results["python"]))
     print(f"PARITY random {name} {label} seed {seed}: {worst:.3g} (bit-identical: {exact})")
     assert worst <= PARITY_RTOL
+
+
+# ------------------------------------------------------------------ exact ModelStructure
+
+def _feedthrough(unzipped, name, params, seed):
+    """{output: inputs whose change alone (no step) changes it} at a random operating point, after a few steps."""
+    inst = _instance(unzipped, "native", name, "deps")
+    found = {o: set() for o in inst.outputs}
+    try:
+        inputs, steps = random_inputs(inst.inputs, 40, seed)
+        inst.initialize(params, inputs[0])
+        run_sequence(inst, inputs, steps)
+        point = np.random.default_rng(1000 + seed)   # an operating point of its own, uniform in the ranges
+        base_in = [float(point.uniform(*INPUT_RANGES[n])) for n in inst.inputs]
+        inst.fmu.setReal(inst.input_vrs, base_in)
+        base = inst.read()
+        for j, input_name in enumerate(inst.inputs):
+            lo, hi = INPUT_RANGES[input_name]
+            for fraction in (0.01, -0.01, 0.3):   # small moves stay in a saturated law's linear range
+                moved = list(base_in)
+                moved[j] = base_in[j] + fraction * (hi - lo)
+                inst.fmu.setReal(inst.input_vrs, moved)
+                for out, a, b in zip(inst.outputs, inst.read(), base):
+                    if a != b:
+                        found[out].add(input_name)
+            inst.fmu.setReal(inst.input_vrs, base_in)
+    finally:
+        inst.close()
+    return found
+
+
+WITH_INPUTS = [n for n in NAMES if SPECS[n].by_causality("input")]
+
+
+@pytest.mark.parametrize("name", WITH_INPUTS)
+def test_output_dependencies_are_exact(unzipped, road_csv, name):
+    """The declared Outputs dependencies are exactly the union over the variants (and parameter
+    sets) of the inputs each output feeds through from: none missing, none superfluous. The
+    modelDescription is one per FMU while the variant is a parameter, so the union is the exact
+    FMU-level structure (e.g. the Damper's force depends on current, although not for 'linear')."""
+    union = {}
+    for case_name, label, params in CASES:
+        if case_name != name:
+            continue
+        for seed in range(12):
+            for out, inputs in _feedthrough(unzipped, name, resolve(params, road_csv), seed).items():
+                union.setdefault(out, set()).update(inputs)
+    declared = {v.name: set(v.depends_on) for v in SPECS[name].by_causality("output")}
+    assert union == declared

@@ -73,7 +73,7 @@ LOG_CATEGORIES = {
 
 NATIVE_LOG_CATEGORIES = {name: text for name, text in LOG_CATEGORIES.items() if name != "mrcosimRefusal"}
 KINDS = ("native", "python")
-DEFAULT_KIND = "python"   # the kind the master and the CLI use when none is named
+DEFAULT_KIND = "native"   # the kind the master, the scenarios and the CLI use when none is named (parity: tests/test_native_*.py)
 
 
 def kind_dir(kind: str, root: Path | None = None) -> Path:

@@ -37,8 +37,39 @@ def variables_table(spec: ComponentSpec) -> str:
     return "\n".join(lines)
 
 
+def flavours_section(spec: ComponentSpec) -> str:
+    """Both flavours of the FMU: where the code is, what each binary needs (from mrcosim.build)."""
+    from . import build
+    physics = [p.name for p in build._physics_closure([build.FMUS_DIR / spec.name / "model.c",
+                                                       *(build.FMI2_DIR / n for n in build.FMI2_LAYER)])] \
+        if (build.FMUS_DIR / spec.name / "model.c").is_file() else []
+    c_files = ", ".join(f"`{n}`" for n in physics if n.endswith(".c")) or "none"
+    exact = [v.name for v in spec.variables if v.causality == "output" and v.exact_start]
+    native_default = " (the default)" if build.DEFAULT_KIND == "native" else ""
+    python_default = " (the default)" if build.DEFAULT_KIND == "python" else ""
+    return "\n".join([
+        "## Flavours", "",
+        f"Two builds of the same component, with the variables below (names, value references, units, "
+        f"starts, dependencies) and the same results: `mrcosim build --kind native` or `--kind python` "
+        f"writes `{spec.name}.fmu` into `build/fmus/<kind>/` (parity: `tests/test_native_fmus.py`, "
+        f"`tests/test_native_parity.py`).", "",
+        f"- **native**{native_default}: C99, nothing needed but the operating system's C library and libm. "
+        f"Model code `fmus/{spec.name}/model.c` with the C physics of `src/mrcosim/native/physics/` "
+        f"({c_files}) behind the shared FMI 2.0 layer `src/mrcosim/native/fmi2/`. Binaries: "
+        f"`binaries/linux64/{spec.name}.so` (glibc >= 2.17), `binaries/win64/{spec.name}.dll`, "
+        f"`binaries/darwin64/{spec.name}.dylib` (universal x86_64 + arm64); `sources/` compiles it "
+        f"anywhere else (listed in `SourceFiles`). FMU state get/set and serialization supported."
+        + (" The outputs with initial=\"exact\" (" + ", ".join(f"`{n}`" for n in exact)
+           + ") can be set before initialization: they are the initial state." if exact else ""),
+        f"- **python**{python_default}: `fmus/{spec.name}/slave.py` on `mrcosim.physics` in the pythonfmu "
+        f"runtime; needs CPython 3.11 with its shared library findable (Linux: libpython3.11.so.1.0, "
+        f"e.g. on LD_LIBRARY_PATH; Windows: python3.dll and the MSVC runtime on PATH; no macOS binary). "
+        f"No FMU state.",
+    ])
+
+
 def generated_block(spec: ComponentSpec) -> str:
-    return f"{BEGIN}\n## Variables\n\n{variables_table(spec)}\n{END}"
+    return f"{BEGIN}\n{flavours_section(spec)}\n\n## Variables\n\n{variables_table(spec)}\n{END}"
 
 
 def render_readme(spec: ComponentSpec, current: str) -> str:
