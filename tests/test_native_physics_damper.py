@@ -119,6 +119,9 @@ def declare(lib: ctypes.CDLL) -> ctypes.CDLL:
         "damper_substeps": (ctypes.c_int, [D, D, ctypes.c_long, P(ctypes.c_long), ctypes.c_char_p,
                                            ctypes.c_size_t]),
         "damper_advance": (None, [model, dp, D, D, D, D, ctypes.c_long]),
+        "damper_state_jacobian": (None, [model, dp, D, D, D, dp]),
+        "damper_derivative_current_gradient": (None, [model, dp, D, D, D, dp]),
+        "damper_max_stable_step": (ctypes.c_int, [model, dp, D, D, D, dp, dp, ctypes.c_char_p, ctypes.c_size_t]),
     }
     for name in ("damper_params", "damper_model", "control_params", "control_model"):
         sig[f"test_sizeof_{name}"] = (ctypes.c_size_t, [])
@@ -174,6 +177,26 @@ class Native:
         out = (D * MAX_STATES)()
         self.lib.damper_derivative(ctypes.byref(self.m), self._buf(state), x, v, current, out)
         return list(out[:self.n_states])
+
+    def state_jacobian(self, state, x, v, current):
+        n = self.n_states
+        out = (D * (MAX_STATES * MAX_STATES))()
+        self.lib.damper_state_jacobian(ctypes.byref(self.m), self._buf(state), x, v, current, out)
+        return [list(out[i * n:(i + 1) * n]) for i in range(n)]
+
+    def derivative_current_gradient(self, state, x, v, current):
+        out = (D * MAX_STATES)()
+        self.lib.damper_derivative_current_gradient(ctypes.byref(self.m), self._buf(state), x, v, current, out)
+        return list(out[:self.n_states])
+
+    def max_stable_step(self, state, x, v, current, mass=None):
+        step = D()
+        message = ctypes.create_string_buffer(MESSAGE)
+        if self.lib.damper_max_stable_step(ctypes.byref(self.m), self._buf(state), x, v, current,
+                                           None if mass is None else ctypes.byref(D(mass)), ctypes.byref(step),
+                                           message, MESSAGE):
+            raise ValueError(message.value.decode())
+        return step.value
 
     def advance(self, state, x0, v, current, h, max_internal_step):
         count = ctypes.c_long()
@@ -278,6 +301,59 @@ def test_force_gradients_and_derivative_match_python_on_a_grid(native_physics, s
                     for native, python in pairs:
                         worst = max(worst, relative_difference(native, python))
     assert worst <= PARITY
+
+
+@pytest.mark.parametrize("set_name, lag, exact", CASES, ids=CASE_IDS)
+def test_jacobian_current_gradient_and_stable_step_hint_match_python(native_physics, set_name, lag, exact):
+    py, c = models(native_physics, set_name, lag, exact)
+    rng = random.Random(9)
+    worst = 0.0
+    for state in grid_states(py, rng):
+        for x in GRID_X[::3]:
+            for v in GRID_V:
+                for i in GRID_I[::2]:
+                    rows_py, rows_c = py.state_jacobian(state, x, v, i), c.state_jacobian(state, x, v, i)
+                    assert len(rows_c) == len(rows_py)
+                    pairs = [p for rc, rp in zip(rows_c, rows_py) for p in zip(rc, rp)]
+                    pairs += list(zip(c.derivative_current_gradient(state, x, v, i),
+                                      py.derivative_current_gradient(state, x, v, i)))
+                    for mass in (None, 50.7, 1e-3):
+                        pairs.append((c.max_stable_step(state, x, v, i, mass), py.max_stable_step(state, x, v, i, mass)))
+                    for native, python in pairs:
+                        worst = max(worst, relative_difference(native, python))
+    assert worst <= PARITY
+
+
+def test_stable_step_hint_with_complex_eigenvalues_matches_python(native_physics):
+    """States where the Bouc-Wen z-y block has complex eigenvalues (cmath.sqrt of a negative number): rare
+    with the published set, so a stiffer k0 and a seeded search for them."""
+    values = dict(dm.default_parameters("bouc_wen"), **{"bouc_wen.k0": 1e5})
+    py, c = dm.make_damper("bouc_wen", values), Native(native_physics, "bouc_wen", values)
+    rng = random.Random(1)
+    found = 0
+    for _ in range(20000):
+        state = [rng.uniform(-0.02, 0.02), rng.uniform(-0.01, 0.01), rng.uniform(0.0, 1.5)]
+        x, v = rng.uniform(-0.01, 0.01), rng.uniform(-0.3, 0.3)
+        j = py.state_jacobian(state, x, v, 0.1)
+        tr, det = j[0][0] + j[1][1], j[0][0] * j[1][1] - j[0][1] * j[1][0]
+        if tr * tr / 4.0 - det < 0.0:
+            found += 1
+            assert c.max_stable_step(state, x, v, 0.1) == py.max_stable_step(state, x, v, 0.1)
+        if found == 10:
+            break
+    assert found == 10
+
+
+@pytest.mark.parametrize("mass", [0.0, -1.0, math.nan, math.inf])
+def test_stable_step_hint_refuses_a_bad_mass_with_the_python_message(native_physics, mass):
+    values = dm.default_parameters("bouc_wen")
+    py, c = dm.make_damper("bouc_wen", values), Native(native_physics, "bouc_wen", values)
+    state = py.initial_state(0.0, 0.1)
+    with pytest.raises(ValueError) as exc:
+        py.max_stable_step(state, 0.0, 0.1, 0.1, mass)
+    with pytest.raises(ValueError) as native:
+        c.max_stable_step(state, 0.0, 0.1, 0.1, mass)
+    assert str(native.value) == str(exc.value)
 
 
 @pytest.mark.parametrize("set_name, lag, exact", CASES, ids=CASE_IDS)

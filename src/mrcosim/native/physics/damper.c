@@ -3,6 +3,7 @@
 
 #include "pyrepr.h"
 
+#include <float.h>
 #include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
@@ -355,6 +356,156 @@ double damper_effective_current(const damper_model *model, const double *state, 
 double damper_command_voltage(const damper_model *model, double current)
 {
     return model->p.variant == DAMPER_BOUC_WEN ? model->p.bouc_wen.volts_per_amp * current : 0.0;
+}
+
+/* ------------------------------------------------------------------ Jacobian and the sub-step hint */
+
+static void bouc_wen_jacobian(const damper_bouc_wen_params *p, const double *s, double x, double v, double *j,
+                              int stride)
+{
+    double z = s[0], y = s[1], u = s[2];
+    double c0 = p->c0a + p->c0b * u;
+    double c1 = p->c1a + p->c1b * u;
+    double alpha = p->alpha_a + p->alpha_b * u;
+    double total = c0 + c1;
+    double yd = (alpha * z + c0 * v + p->k0 * (x - y)) / total;
+    double w = v - yd;
+    double n = p->n;
+    double az = fabs(z);
+    double sz = sgn(z);
+    double sw = sgn(w);
+    double azn1 = pow(az, n - 1.0);
+    double dyd_dz = alpha / total;
+    double dyd_dy = -p->k0 / total;
+    double dyd_du = (p->alpha_b * z + p->c0b * v - yd * (p->c0b + p->c1b)) / total;
+    /* zd = f(z, w) with w = v - yd(z, y, u): chain rule through w */
+    double dzd_dw = -p->gamma * sw * z * azn1 - p->beta * pow(az, n) + p->A;
+    double dzd_dz_w = -p->gamma * fabs(w) * n * azn1 - p->beta * w * n * azn1 * sz;
+    j[0] = dzd_dz_w - dzd_dw * dyd_dz;
+    j[1] = -dzd_dw * dyd_dy;
+    j[2] = -dzd_dw * dyd_du;
+    j[stride] = dyd_dz;
+    j[stride + 1] = dyd_dy;
+    j[stride + 2] = dyd_du;
+    j[2 * stride] = 0.0;
+    j[2 * stride + 1] = 0.0;
+    j[2 * stride + 2] = -p->eta;
+}
+
+void damper_state_jacobian(const damper_model *model, const double *state, double x, double v, double current,
+                           double *jac)
+{
+    int n = model->n_states, inner = model->inner_states, k;
+    (void)current; /* no variant's Jacobian depends on the current (Bouc-Wen's enters through u) */
+    if (n == 0) return;
+    for (k = 0; k < n * n; ++k) jac[k] = 0.0;
+    if (model->p.variant == DAMPER_BOUC_WEN) bouc_wen_jacobian(&model->p.bouc_wen, state, x, v, jac, n);
+    if (model->lagged) {
+        /* the inner derivative's current gradient is the column of i_eff; the last row is the lag's */
+        if (model->p.variant == DAMPER_BOUC_WEN)
+            jac[2 * n + inner] = model->p.bouc_wen.eta * model->p.bouc_wen.volts_per_amp;
+        jac[inner * n + inner] = -1.0 / model->p.lag_time_constant;
+    }
+}
+
+void damper_derivative_current_gradient(const damper_model *model, const double *state, double x, double v,
+                                        double current, double *out)
+{
+    (void)state, (void)x, (void)v, (void)current;
+    if (model->lagged) {
+        int k;
+        for (k = 0; k < model->inner_states; ++k) out[k] = 0.0;
+        out[model->inner_states] = 1.0 / model->p.lag_time_constant;
+    } else if (model->p.variant == DAMPER_BOUC_WEN) {
+        out[0] = 0.0;
+        out[1] = 0.0;
+        out[2] = model->p.bouc_wen.eta * model->p.bouc_wen.volts_per_amp;
+    }
+}
+
+/* cmath.sqrt of the real number value (CPython's cmath_sqrt_impl with a zero imaginary part). */
+static void cpython_sqrt_of_real(double value, double *re, double *im)
+{
+    double ax, s;
+    if (isnan(value)) {
+        *re = *im = NAN;
+        return;
+    }
+    if (isinf(value)) {
+        *re = value > 0.0 ? INFINITY : 0.0;
+        *im = value > 0.0 ? 0.0 : INFINITY;
+        return;
+    }
+    if (value == 0.0) {
+        *re = 0.0;
+        *im = 0.0;
+        return;
+    }
+    ax = fabs(value);
+    if (ax < DBL_MIN) {
+        ax = ldexp(ax, 53);
+        s = ldexp(sqrt(ax + hypot(ax, 0.0)), -27);
+    } else {
+        ax /= 8.0;
+        s = 2.0 * sqrt(ax + hypot(ax, 0.0 / 8.0));
+    }
+    if (value >= 0.0) {
+        *re = s;
+        *im = 0.0 / (2.0 * s);
+    } else {
+        *re = 0.0 / (2.0 * s);
+        *im = s;
+    }
+}
+
+/* _euler_half_limit over one eigenvalue: min(h, -re/|lambda|^2) for a damped mode. */
+static double euler_half_limit(double h, double re, double im)
+{
+    double mag2 = re * re + im * im;
+    if (re < 0.0 && mag2 > 0.0) {
+        double candidate = -re / mag2;
+        if (candidate < h) h = candidate;
+    }
+    return h;
+}
+
+static double ode_half_limit(const damper_model *m, const double *state, double x, double v, double current)
+{
+    double h = INFINITY;
+    if (m->p.variant == DAMPER_BOUC_WEN) {
+        /* u evolves on its own (row 3 is [0, 0, -eta]): eigenvalues are -eta and those of the z-y block */
+        double j[9], tr, det, root_re, root_im, half;
+        bouc_wen_jacobian(&m->p.bouc_wen, state, x, v, j, 3);
+        tr = j[0] + j[4];
+        det = j[0] * j[4] - j[1] * j[3];
+        cpython_sqrt_of_real(tr * tr / 4.0 - det, &root_re, &root_im);
+        half = tr / 2.0;
+        h = euler_half_limit(h, half + root_re, 0.0 + root_im);
+        h = euler_half_limit(h, half - root_re, 0.0 - root_im);
+        h = euler_half_limit(h, j[8], 0.0);
+    }
+    (void)current;
+    if (m->lagged && m->p.lag_time_constant < h) h = m->p.lag_time_constant;
+    return h;
+}
+
+int damper_max_stable_step(const damper_model *model, const double *state, double x, double v, double current,
+                           const double *mass, double *step, char *message, size_t size)
+{
+    double h = ode_half_limit(model, state, x, v, model_current(model, state, current));
+    if (mass != NULL) {
+        double c;
+        if (!(isfinite(*mass) && *mass > 0.0)) {
+            char text[PYREPR_DOUBLE_SIZE];
+            snprintf(message, size, "max_stable_step: mass must be a positive finite number of kg, got %s",
+                     pyrepr_double(*mass, text));
+            return -1;
+        }
+        c = damper_force_velocity_gradient(model, state, x, v, current);
+        if (c > 0.0 && *mass / c < h) h = *mass / c;
+    }
+    *step = h;
+    return 0;
 }
 
 int damper_check_force(const damper_model *model, double force, double x, double v, double current,

@@ -89,6 +89,19 @@ double damper_effective_current(const damper_model *model, const double *state, 
 /* Bouc-Wen command voltage v_cmd = volts_per_amp*current (V); 0 for the other variants. */
 double damper_command_voltage(const damper_model *model, double current);
 
+/* d(derivative)/d(state), row-major n_states x n_states into jac (row i = d(ds_i/dt)/d(s_j)); nothing if
+ * algebraic. Analytic, as DamperModel.state_jacobian. */
+void damper_state_jacobian(const damper_model *model, const double *state, double x, double v, double current,
+                           double *jac);
+/* d(derivative)/d(current) per state into out (nothing if algebraic). */
+void damper_derivative_current_gradient(const damper_model *model, const double *state, double x, double v,
+                                        double current, double *out);
+/* DamperModel.max_stable_step: half the explicit-Euler limit of the model ODE (exact eigenvalues) and, if
+ * mass is not NULL, of mass/(dF/dv); INFINITY when nothing limits. -1 with Python's message for a mass
+ * that is not a positive finite number. */
+int damper_max_stable_step(const damper_model *model, const double *state, double x, double v, double current,
+                           const double *mass, double *step, char *message, size_t size);
+
 /* The Python check of a computed force: 0 if finite, else -1 and "damper 'tanh': force is not finite
  * (nan) for x=... m, v=... m/s, current=... A". */
 int damper_check_force(const damper_model *model, double force, double x, double v, double current,
