@@ -28,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import read_model_description, simulate_fmu
+from fmpy import read_model_description
 
 from mrcosim.exchange import compliance
 from mrcosim.native import toolchain
@@ -145,10 +145,39 @@ def test_linux64_binary_runs_in_the_c_host_without_python(native_fmu_dir, c_host
     assert "LD_LIBRARY_PATH" not in env or sys.base_prefix not in env["LD_LIBRARY_PATH"]
     rows, outputs = compliance.run_c_host(c_host, fmu, HOST_SETTINGS[name], 0.05, 0.01, tmp_path)
     assert rows.shape == (6, 1 + len(outputs)) and np.all(np.isfinite(rows))
-    reference = simulate_fmu(str(fmu), stop_time=0.05, output_interval=0.01, start_values=HOST_SETTINGS[name])
-    np.testing.assert_array_equal(rows[:, 0], reference["time"])
-    for i, output in enumerate(outputs, start=1):   # the same binary: the same bits
-        np.testing.assert_array_equal(rows[:, i], reference[output], err_msg=output)
+    reference = _fmpy_fixed_steps(fmu, HOST_SETTINGS[name], outputs, 5, 0.01, tmp_path)
+    np.testing.assert_array_equal(rows[:, 1:], reference)   # the same binary, the same calls: the same bits
+
+
+def _fmpy_fixed_steps(fmu: Path, settings: dict, outputs: list[str], n: int, step: float, tmp_path: Path):
+    """The C host's calls through fmpy: doStep(k*step, step), outputs before each step and after the last.
+
+    (fmpy.simulate_fmu passes step sizes (k+1)*h - k*h, which differ from h in the last bit, and the
+    Vehicle's sub-steps follow the step size, so it is not the comparison for bit equality.)
+    """
+    from fmpy import extract
+    from fmpy.fmi2 import FMU2Slave
+    md = read_model_description(str(fmu))
+    variables = {v.name: v for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(str(fmu), unzipdir=str(tmp_path / "fmpy")),
+                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fmpy")
+    slave.instantiate()
+    slave.setupExperiment(startTime=0.0)
+    for key, value in settings.items():
+        var = variables[key]
+        setter = {"Real": slave.setReal, "Integer": slave.setInteger, "String": slave.setString}[var.type]
+        setter([var.valueReference], [value])
+    slave.enterInitializationMode()
+    slave.exitInitializationMode()
+    vrs = [variables[o].valueReference for o in outputs]
+    rows = []
+    for k in range(n + 1):
+        rows.append(slave.getReal(vrs))
+        if k < n:
+            slave.doStep(currentCommunicationPoint=k * step, communicationStepSize=step)
+    slave.terminate()
+    slave.freeInstance()
+    return np.array(rows)
 
 
 # ------------------------------------------------------------------ the toolchain on a small file

@@ -13,7 +13,10 @@ scenario's SSD says, with the binary of ``fmpy.container_fmu`` (fmpy
   binary's reader does not accept; it expects "Float64");
 * ``modelDescription.xml`` written here (units, descriptions, ModelStructure,
   a content GUID as in ``mrcosim.build``), modelIdentifier ``container_fmu``;
-* binaries: fmpy's ``container_fmu`` for linux64 and win64 (darwin64 too).
+* binaries: fmpy's ``container_fmu`` for linux64 and win64, and for darwin64
+  ONE universal dylib made here from fmpy's x86_64 and arm64 builds
+  (``mrcosim.native.toolchain.write_fat_macho``), so an Apple-silicon host
+  loads it natively.
 
 Variables (value reference 0 is ``time``, as the binary requires):
 
@@ -42,10 +45,17 @@ set earlier in it; the nested FMUs get the communication points t0 + k*h.
 reproduces our master value for value (``tests/test_exchange.py``).
 
 The container's communication step must be a multiple of the fixed step.
-The nested FMUs are pythonfmu FMUs: the importing machine needs their
-CPython (docs/exchange.md); each nested FMU carries its Python modules under
-names unique to its content (``mrcosim.build``), so the four coexist in one
-process.
+
+The nested FMUs are whichever flavour ``fmu_dir`` holds (``mrcosim build
+--kind native|python``). Built from native FMUs the container needs no
+Python at all: fmpy's container binary is Rust (no libpython; its Linux
+build needs glibc 2.34 and libgcc_s, which every glibc distribution ships),
+the nested binaries are C, and ``needsExecutionTool`` is "false"
+(tests/test_native_container.py checks every binary's imports and runs it
+in the C host). Built from Python FMUs, the importing machine needs their
+CPython (docs/exchange.md) and ``needsExecutionTool`` is "true"; each nested
+FMU carries its Python modules under names unique to its content
+(``mrcosim.build``), so the four coexist in one process.
 """
 from __future__ import annotations
 
@@ -90,14 +100,20 @@ class ContainerError(ValueError):
 
 def _binaries() -> dict[str, bytes]:
     import fmpy.container_fmu as cf
+    from ..native.toolchain import write_fat_macho
     src = Path(cf.__file__).parent / "binaries"
     out = {}
     for tuple_, fmi2, lib in (("x86_64-linux", "linux64", "container_fmu.so"),
-                              ("x86_64-windows", "win64", "container_fmu.dll"),
-                              ("x86_64-darwin", "darwin64", "container_fmu.dylib")):
+                              ("x86_64-windows", "win64", "container_fmu.dll")):
         path = src / tuple_ / lib
         if path.is_file():
             out[f"binaries/{fmi2}/{lib}"] = path.read_bytes()
+    slices = [src / t / "container_fmu.dylib" for t in ("x86_64-darwin", "aarch64-darwin")]
+    present = [p.read_bytes() for p in slices if p.is_file()]
+    if len(present) == 2:
+        out["binaries/darwin64/container_fmu.dylib"] = write_fat_macho(present)
+    elif present:
+        out["binaries/darwin64/container_fmu.dylib"] = present[0]
     if "binaries/linux64/container_fmu.so" not in out:
         raise ContainerError(f"fmpy's container binary {src / 'x86_64-linux'} is missing")
     return out
@@ -134,14 +150,15 @@ def _variables(cosim, case_values: dict) -> list[dict]:
     return out
 
 
-def _model_description(variables: list[dict], guid: str, step: float, stop: float, description: str) -> bytes:
+def _model_description(variables: list[dict], guid: str, step: float, stop: float, description: str,
+                       needs_execution_tool: bool = True) -> bytes:
     root = Element("fmiModelDescription", {
         "fmiVersion": "2.0", "modelName": MODEL_NAME, "guid": "{" + guid + "}", "description": description,
         "author": "mrcosim", "version": __version__, "license": "MIT",
         "generationTool": f"mrcosim {__version__} (fmpy container_fmu)",
         "variableNamingConvention": "structured", "numberOfEventIndicators": "0"})
     SubElement(root, "CoSimulation", {
-        "modelIdentifier": MODEL_IDENTIFIER, "needsExecutionTool": "true",
+        "modelIdentifier": MODEL_IDENTIFIER, "needsExecutionTool": "true" if needs_execution_tool else "false",
         "canHandleVariableCommunicationStepSize": "true", "canInterpolateInputs": "false",
         "maxOutputDerivativeOrder": "0", "canRunAsynchronuously": "false",
         "canBeInstantiatedOnlyOncePerProcess": "false", "canNotUseMemoryManagementFunctions": "true",
@@ -233,10 +250,13 @@ def export_container(scenario, case: str, *, out, seed: int | None = None, fmu_d
             for item in zf.namelist():
                 if not item.endswith("/"):
                     files[f"resources/{name}/{item}"] = zf.read(item)
+    # a Python-flavour FMU needs its CPython (needsExecutionTool="true"); the container needs what they need
+    needs_tool = any(slave.md.coSimulation.needsExecutionTool for slave in cosim.slaves.values())
     description = (f"Quarter-car loop (Road, Vehicle, Damper, Controller) of scenario '{scen.name}', "
                    f"case '{case}', in fmpy's container FMU")
     digest = hashlib.sha256(_model_description(variables, "0" * 8 + "-0000-0000-0000-" + "0" * 12,
-                                               scen.experiment.step, scen.experiment.stop_time, description))
+                                               scen.experiment.step, scen.experiment.stop_time, description,
+                                               needs_tool))
     for name in sorted(files):
         digest.update(name.encode() + hashlib.sha256(files[name]).digest())
     # the configuration carries the GUID: hash it without, then write it with
@@ -244,7 +264,7 @@ def export_container(scenario, case: str, *, out, seed: int | None = None, fmu_d
     guid = str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
     files["resources/container.json"] = _configuration(cosim, variables, guid, scen.experiment.step)
     files["modelDescription.xml"] = _model_description(variables, guid, scen.experiment.step,
-                                                       scen.experiment.stop_time, description)
+                                                       scen.experiment.stop_time, description, needs_tool)
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()

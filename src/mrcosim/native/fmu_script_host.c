@@ -233,6 +233,11 @@ static int run(Host *h, char *cmd, int *host_error) {
         h->c = c;
         return fmi2OK;
     }
+    if (cmd[0] == 'o' && cmd[1] == ':') {
+        if (h->n_out == sizeof h->outs / sizeof h->outs[0]) return -1;
+        h->outs[h->n_out++] = parse_vr(cmd + 2, &rest);
+        return fmi2OK;
+    }
     if (!h->c) { fprintf(stderr, "%s: no instance\n", cmd); return -1; }
     if (strncmp(cmd, "log=", 4) == 0) return h->api.set_debug_logging(h->c, atoi(cmd + 4) ? fmi2True : fmi2False, 0, NULL);
     if (strncmp(cmd, "setup=", 6) == 0) {
@@ -262,11 +267,6 @@ static int run(Host *h, char *cmd, int *host_error) {
         if (cmd[0] == 'i') { fmi2Integer v = atoi(rest); return h->api.set_integer(h->c, &vr, 1, &v); }
         if (cmd[0] == 'b') { fmi2Boolean v = atoi(rest) ? fmi2True : fmi2False; return h->api.set_boolean(h->c, &vr, 1, &v); }
         return h->api.set_string(h->c, &vr, 1, &rest);
-    }
-    if (cmd[0] == 'o' && cmd[1] == ':') {
-        if (h->n_out == sizeof h->outs / sizeof h->outs[0]) return -1;
-        h->outs[h->n_out++] = parse_vr(cmd + 2, &rest);
-        return fmi2OK;
     }
     if (cmd[0] == 'g' && cmd[1] && cmd[2] == ':' && strchr("ribs", cmd[1])) {
         fmi2ValueReference vr = parse_vr(cmd + 3, &rest);
