@@ -509,3 +509,22 @@ def test_output_dependencies_are_exact(unzipped, road_csv, name):
                 union.setdefault(out, set()).update(inputs)
     declared = {v.name: set(v.depends_on) for v in SPECS[name].by_causality("output")}
     assert union == declared
+
+
+# ------------------------------------------------------------------ the compliance suite on the native flavour
+
+@pytest.fixture(scope="module")
+def native_report(native_fmu_dir, tmp_path_factory):
+    return compliance.run_suite([native_fmu_dir / f"{n}.fmu" for n in NAMES],
+                                tree=tmp_path_factory.mktemp("cross-check-native"))
+
+
+SUITE = [(n, c) for n in NAMES for c in compliance.CHECKS]
+
+
+@pytest.mark.parametrize("name,check", SUITE, ids=[f"{n}-{c}" for n, c in SUITE])
+def test_compliance_suite_passes_on_native(native_report, name, check):
+    """`mrcosim validate --kind native`: every check passes, with no known limitation left."""
+    report = {f.name: f for f in native_report.fmus}[name]
+    result = report.check(check)
+    assert result.ok and not result.limitation, result.detail

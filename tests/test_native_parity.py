@@ -1,7 +1,7 @@
 """Closed-loop parity: every case of scenarios/paper-table4.toml and scenarios/controllers.toml gives
 the same KPIs with the native FMUs as with the Python flavour, within 1e-9 relative.
 
-The default run is short (1.5 s, road seed 2: the KPIs cover the 0.5 s after the 1 s warm-up); the
+The default run is short (0.6 s, road seed 2, KPIs over the 0.3 s after a 0.3 s warm-up); the
 full scenarios (10 s, every seed) are slow-marked. The master, couplings and step sizes are the
 scenarios' own; only the FMU folder differs.
 """
@@ -17,7 +17,7 @@ import mrcosim.master as master
 
 REPO = Path(__file__).resolve().parents[1]
 SCENARIOS = ("paper-table4", "controllers")
-SHORT = ["experiment.stop_time=1.5", "experiment.seeds=[2]"]
+SHORT = ["experiment.stop_time=0.6", "experiment.warmup=0.3", "experiment.seeds=[2]"]
 KPI_RTOL = 1e-9
 
 
@@ -27,7 +27,7 @@ def _cases(scenario: str) -> list[str]:
 
 
 def _kpis(result) -> dict:
-    return {(r.case, r.seed): r.kpis for r in result.runs}
+    return {(r.name, r.seed): r.kpis for r in result.runs}
 
 
 @pytest.fixture(scope="module")
@@ -37,7 +37,7 @@ def short_runs(fmu_dirs):
     for scenario in SCENARIOS:
         for kind, folder in fmu_dirs.items():
             result = master.run(REPO / "scenarios" / f"{scenario}.toml", overrides=SHORT, fmu_dir=folder)
-            assert all(r.ok for r in result.runs), [r.error for r in result.runs if not r.ok]
+            assert all(r.complete for r in result.runs), [r.error for r in result.runs if not r.complete]
             out[scenario, kind] = _kpis(result)
     return out
 

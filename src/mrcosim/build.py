@@ -381,7 +381,7 @@ def _guard_binary(spec: ComponentSpec, guid: str) -> bytes:
         out = work / f"{spec.name}.so"
         _run([cc, "-shared", "-fPIC", "-O2", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
               "-s", f"-ffile-prefix-map={GUARD_SOURCE.parent}=.", f"-ffile-prefix-map={work}=.",
-              f"-I{_fmi_headers()}", f"-I{work}",
+              f"-ffile-prefix-map={FMI2_DIR}=.", f"-I{_fmi_headers()}", f"-I{work}", f"-I{FMI2_DIR}",
               f"-DMRCOSIM_GUID={_c_string('{' + guid + '}')}",
               f"-DMRCOSIM_INNER={_c_string(spec.name + INNER_SUFFIX + '.so')}",
               f"-DMRCOSIM_LIBPYTHON={_c_string(_libpython_soname())}",
@@ -463,6 +463,7 @@ def content_guid(spec: ComponentSpec, files: dict[str, bytes]) -> str:
         digest.update(name.encode())
         digest.update(hashlib.sha256(files[name]).digest())
     digest.update(b"guard:" + hashlib.sha256(GUARD_SOURCE.read_bytes()).digest())
+    digest.update(b"common:" + hashlib.sha256((FMI2_DIR / "fmi2_common.h").read_bytes()).digest())
     digest.update(b"table:" + hashlib.sha256(guard_table(spec).encode("utf-8")).digest())
     return str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
 
@@ -533,7 +534,7 @@ def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind:
 NATIVE_DIR = SRC / "native"
 FMI2_DIR = NATIVE_DIR / "fmi2"
 PHYSICS_DIR = NATIVE_DIR / "physics"
-FMI2_LAYER = ("fmi2_cs.c", "model.h")
+FMI2_LAYER = ("fmi2_cs.c", "fmi2_common.h", "model.h")
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _INCLUDE_RE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
 LIBRARY_SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}

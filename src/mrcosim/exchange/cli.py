@@ -94,7 +94,7 @@ def register(sub) -> None:
     p.add_argument("--parameters", choices=("inline", "ssv"), default="inline",
                    help="parameter values inside the SSD (inline, default) or in resources/<Component>.ssv")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
-    p.add_argument("--fmu-dir", help="folder with built FMUs (default: build/fmus, built if missing)")
+    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
     p.set_defaults(func=cmd_export_ssp)
 
     p = sub.add_parser("libcosim", help="run an .ssp in libcosim (Open Simulation Platform), write results.csv")
@@ -114,7 +114,7 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, help="Road seed (default: the scenario's first seed, if any)")
     p.add_argument("--out", required=True, help="output .fmu file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
-    p.add_argument("--fmu-dir", help="folder with built FMUs (default: build/fmus, built if missing)")
+    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
     p.set_defaults(func=cmd_export_container)
 
     p = sub.add_parser("validate", help="FMU compliance suite: fmpy, FMI XSD, C host, cross-check, call sequences")

@@ -1,7 +1,8 @@
 """FMU compliance suite: ``mrcosim validate [FMU ...] [--json FILE] [--cross-check-dir DIR]``.
 
-Every check runs on every FMU given (default: the project's FMUs in
-``build/fmus``, built there if missing) and gives pass or FAIL with a
+Every check runs on every FMU given (default: the project's FMUs of the
+default kind in ``build/fmus/<kind>``, ``--kind native|python|all``, built there
+if missing) and gives pass or FAIL with a
 detail; the command prints a table, optionally writes the report as JSON,
 and exits 1 if any check failed. Checks, in order:
 
@@ -11,8 +12,9 @@ and exits 1 if any check failed. Checks, in order:
     modelDescription.xml is valid against the FMI 2.0 XSD fmpy ships (lxml).
 ``c-host``
     the FMU loads and runs in a plain C program (``native/fmu_host.c``,
-    compiled here with the FMI headers fmpy ships; the dynamic loader finds
-    libpython through LD_LIBRARY_PATH = this Python's LIBDIR) for 0.05 s at
+    compiled here with the FMI headers fmpy ships; for a Python-flavour FMU the
+    dynamic loader finds libpython through LD_LIBRARY_PATH = this Python's
+    LIBDIR, a native FMU runs with that folder removed from LD_LIBRARY_PATH) for 0.05 s at
     1 ms with constant inputs, and every Real output equals fmpy's
     ``simulate_fmu`` of the same run to 1e-12 (relative).
 ``cross-check-tree``

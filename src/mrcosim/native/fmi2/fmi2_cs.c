@@ -36,31 +36,13 @@
 #include <string.h>
 
 #include "fmi2Functions.h"
+#include "fmi2_common.h"
 
 #define MC_DEFINE_VARIABLE_TABLE
 #include "model.h"
 #include "pyrepr.h"
 
 static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
-
-/* ------------------------------------------------------------------ states */
-
-enum { ST_INSTANTIATED = 1, ST_INIT = 2, ST_STEP = 4, ST_TERMINATED = 8, ST_ERROR = 16, ST_FATAL = 32 };
-#define ALL_BUT_FATAL (ST_INSTANTIATED | ST_INIT | ST_STEP | ST_TERMINATED | ST_ERROR)
-#define GETTER_STATES (ST_INIT | ST_STEP | ST_TERMINATED | ST_ERROR)
-#define SETTER_STATES (ST_INSTANTIATED | ST_INIT | ST_STEP)
-#define STATUS_STATES (ST_STEP | ST_TERMINATED)
-
-static const char *state_name(int state) {
-    switch (state) {
-    case ST_INSTANTIATED: return "instantiated";
-    case ST_INIT: return "initializationMode";
-    case ST_STEP: return "stepComplete";
-    case ST_TERMINATED: return "terminated";
-    case ST_ERROR: return "error";
-    default: return "fatal";
-    }
-}
 
 /* ------------------------------------------------------------------ the instance */
 
@@ -116,30 +98,6 @@ int mc_fail(mc_instance *inst, const char *format, ...) {
 
 /* ------------------------------------------------------------------ logging */
 
-static const char *status_category(fmi2Status status) {
-    switch (status) {
-    case fmi2Warning: return "logStatusWarning";
-    case fmi2Discard: return "logStatusDiscard";
-    case fmi2Error: return "logStatusError";
-    case fmi2Fatal: return "logStatusFatal";
-    case fmi2Pending: return "logStatusPending";
-    default: return "logAll";
-    }
-}
-
-/* Send text (not a format) to the host's logger with each '%' doubled. */
-static void emit(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *text) {
-    if (!host || !host->logger) return;
-    char escaped[2 * 2048 + 1];
-    size_t k = 0;
-    for (const char *p = text; *p && k + 2 < sizeof escaped; p++) {
-        escaped[k++] = *p;
-        if (*p == '%') escaped[k++] = '%';
-    }
-    escaped[k] = '\0';
-    host->logger(host->componentEnvironment, name, status, status_category(status), escaped);
-}
-
 /* "<Model> '<instance>': <message>" to a host logger. */
 static void vlog_host(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *fmt,
                       va_list args) {
@@ -147,7 +105,7 @@ static void vlog_host(const fmi2CallbackFunctions *host, const char *name, fmi2S
     int k = snprintf(text, sizeof text, "%s '%s': ", MODEL_NAME, name);
     if (k < 0) return;
     if ((size_t)k < sizeof text) vsnprintf(text + k, sizeof text - (size_t)k, fmt, args);
-    emit(host, name, status, text);
+    fmi2_emit(host, name, status, NULL, text);
 }
 
 static void log_host(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *fmt, ...) {
@@ -158,13 +116,7 @@ static void log_host(const fmi2CallbackFunctions *host, const char *name, fmi2St
 }
 
 static int wanted(const Instance *g, fmi2Status status) {
-    if (status == fmi2Warning || status == fmi2Error || status == fmi2Fatal) return 1;
-    if (!g->logging_on) return 0;
-    if (g->n_categories == 0) return 1;
-    const char *cat = status_category(status);
-    for (size_t i = 0; i < g->n_categories; i++)
-        if (strcmp(g->categories[i], cat) == 0 || strcmp(g->categories[i], "logAll") == 0) return 1;
-    return 0;
+    return fmi2_wanted(g->logging_on, g->n_categories, g->categories, status, NULL);
 }
 
 static void glog(const Instance *g, fmi2Status status, const char *fmt, ...) {
@@ -185,10 +137,6 @@ void mc_log(const mc_instance *inst, mc_log_level level, const char *format, ...
     va_end(args);
 }
 
-#define ERROR_STATE_NOTE \
-    "; the instance is now in the error state: only fmi2Reset, fmi2FreeInstance, fmi2SetDebugLogging " \
-    "and the fmi2Get functions are allowed"
-
 /* Log an fmi2Error message for call fn and put the instance in the error state. */
 static fmi2Status fail(Instance *g, const char *fn, const char *fmt, ...) {
     char text[1536];
@@ -208,14 +156,9 @@ static fmi2Status refuse_state(Instance *g, const char *fn, int mask) {
                            "(only fmi2FreeInstance is possible)", fn);
         return fmi2Fatal;
     }
-    char allowed[160] = "";
-    for (int bit = ST_INSTANTIATED; bit <= ST_ERROR; bit <<= 1) {
-        if (!(mask & bit)) continue;
-        if (*allowed) strncat(allowed, ", ", sizeof allowed - strlen(allowed) - 1);
-        strncat(allowed, state_name(bit), sizeof allowed - strlen(allowed) - 1);
-    }
-    return fail(g, fn, "illegal call sequence: not allowed in state %s (allowed in: %s)", state_name(g->state),
-                allowed);
+    char allowed[160];
+    return fail(g, fn, "illegal call sequence: not allowed in state %s (allowed in: %s)", fmi2_state_name(g->state),
+                fmi2_allowed_states(mask, allowed, sizeof allowed));
 }
 
 #define GUARD(c, fn, mask)                                             \
@@ -292,22 +235,6 @@ static const char *set_refusal(const mc_variable *var, int state) {
     return "is computed by the FMU and can only be set before fmi2ExitInitializationMode (initial=\"exact\")";
 }
 
-static int valid_utf8(const unsigned char *p) {
-    while (*p) {
-        int n = *p < 0x80 ? 0 : (*p >> 5) == 0x6 ? 1 : (*p >> 4) == 0xE ? 2 : (*p >> 3) == 0x1E ? 3 : -1;
-        if (n < 0 || (n == 1 && *p < 0xC2) || (n == 3 && *p > 0xF4)) return 0;
-        unsigned cp = n == 0 ? *p : *p & (0x3Fu >> n);
-        for (int k = 1; k <= n; k++) {
-            if ((p[k] & 0xC0) != 0x80) return 0;
-            cp = (cp << 6) | (p[k] & 0x3Fu);
-        }
-        if ((n == 2 && (cp < 0x800 || (cp >= 0xD800 && cp <= 0xDFFF))) || (n == 3 && (cp < 0x10000 || cp > 0x10FFFF)))
-            return 0;
-        p += n + 1;
-    }
-    return 1;
-}
-
 static fmi2Status check_references(Instance *g, const char *fn, const fmi2ValueReference vr[], size_t nvr,
                                    const void *values, mc_type type, int setting) {
     if (nvr > 0 && (!vr || !values)) return fail(g, fn, "a null pointer for %s", !vr ? "vr[]" : "value[]");
@@ -324,7 +251,7 @@ static fmi2Status check_references(Instance *g, const char *fn, const fmi2ValueR
             if (why) return fail(g, fn, "value reference %u ('%s') %s", (unsigned)vr[i], var->name, why);
             if (type == MC_STRING && !((const fmi2String *)values)[i])
                 return fail(g, fn, "a null pointer as the value of '%s'", var->name);
-            if (type == MC_STRING && !valid_utf8((const unsigned char *)((const fmi2String *)values)[i]))
+            if (type == MC_STRING && !fmi2_valid_utf8((const unsigned char *)((const fmi2String *)values)[i]))
                 return fail(g, fn, "the value of '%s' is not valid UTF-8", var->name);
         }
     }
@@ -359,12 +286,6 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
     return fmi2OK;
 }
 
-static int blank(const char *s) {
-    for (; *s; s++)
-        if (*s != ' ' && *s != '\t' && *s != '\n' && *s != '\r') return 0;
-    return 1;
-}
-
 static void free_instance(Instance *g) {
     const fmi2CallbackFunctions host = g->host;
     for (size_t i = 0; i < g->n_categories; i++) host.freeMemory(g->categories[i]);
@@ -386,7 +307,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
                  "required (FMI 2.0 section 2.1.5); got a null pointer");
         return NULL;
     }
-    if (blank(name)) {
+    if (fmi2_blank(name)) {
         log_host(functions, name, fmi2Error, "fmi2Instantiate: instanceName must be a non-empty string");
         return NULL;
     }
