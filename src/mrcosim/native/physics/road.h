@@ -9,6 +9,18 @@
  * Functions that can fail return 0 on success and -1 with a one-line message
  * (the Python flavour's ValueError text) in message[0..message_size).
  * An MrcRoad owns its memory (through its MrcAllocator) and no globals.
+ *
+ * Where this differs from road.py on purpose:
+ * - the grid is bounded by ROAD_MAX_POINTS of mrcosim.physics.limits (road.py
+ *   has its own _MAX_GRID_POINTS); the message is road.py's at that bound;
+ * - the CSV reader is Python's csv module (excel dialect) over a file opened
+ *   with newline="" and read as strict UTF-8, with the same rows, values and
+ *   messages, except that a message never quotes the file's text (road.py
+ *   quotes the header and the cell; here the row and the column are named),
+ *   that the file is bounded by CSV_MAX_BYTES and each line by CSV_MAX_LINE,
+ *   that an undecodable file is named by line (Python names a byte offset in
+ *   its decoder's buffer), and that non-ASCII decimal digits (which Python's
+ *   float() accepts) are not numbers here.
  */
 #ifndef MRCOSIM_ROAD_H
 #define MRCOSIM_ROAD_H
