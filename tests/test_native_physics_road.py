@@ -553,3 +553,12 @@ def test_csv_size_bound(lib, no_leak, tmp_path):
         NativeRoad(lib, {"profile": "csv", "csv.file": str(path)})
     assert str(c_error.value) == (f"csv.file '{path}': cannot read: larger than CSV_MAX_BYTES = "
                                   f"{limits.CSV_MAX_BYTES} bytes")
+
+
+def test_csv_non_ascii_digits_are_not_numbers_natively(lib, no_leak, tmp_path):
+    """The one reading that differs on purpose (road.h): Python's float() takes Arabic-Indic digits."""
+    path = _write(tmp_path, "distance,height\n0,0\n\u0661,1\n")
+    assert make_road("csv", {"csv.file": path}).distances == (0.0, 1.0)
+    with pytest.raises(ValueError) as c_error:
+        NativeRoad(lib, {"profile": "csv", "csv.file": path})
+    assert str(c_error.value) == f"csv.file '{path}': row 3: distance is not a number"
