@@ -534,7 +534,7 @@ int damper_substeps(double h, double max_internal_step, long max_substeps, long 
     char hs[PYREPR_DOUBLE_SIZE], ms[PYREPR_DOUBLE_SIZE];
     if (!(n <= (double)max_substeps)) {
         snprintf(message, size,
-                 "step size %s s needs more than MAX_SUBSTEPS_PER_STEP = %ld internal sub-steps of "
+                 "communication step h = %s s needs more than MAX_SUBSTEPS_PER_STEP = %ld RK4 sub-steps of "
                  "max_internal_step = %s s",
                  pyrepr_double(h, hs), max_substeps,
                  pyrepr_double(max_internal_step, ms));
