@@ -31,3 +31,9 @@ test-slow: $(STAMP)
 
 clean:
 	rm -rf build out .pytest_cache
+
+# win64 DLLs of the native FMUs under wine, compared bit for bit with linux64 (not part of `make test`;
+# skips with a message where wine is missing)
+.PHONY: wine-test
+wine-test: $(STAMP)
+	$(BIN)/python tools/wine_test.py

@@ -116,18 +116,18 @@ def _flags(sources: list[Path], include_dirs: list[Path], defines: dict, build_d
 
 
 def _compile_one(cc: list[str], target: str | None, sources: list[Path], include_dirs: list[Path], defines: dict,
-                 out: Path, build_dir: Path, platform: str) -> None:
+                 out: Path, build_dir: Path, platform: str, shared: bool = True) -> None:
     cmd = list(cc)
     if target:
         cmd += ["-target", target]
-    cmd += ["-shared", *_flags(sources, include_dirs, defines, build_dir), "-s"]
-    if platform in ("linux64", "host"):
+    cmd += [*(["-shared"] if shared else []), *_flags(sources, include_dirs, defines, build_dir), "-s"]
+    if platform in ("linux64", "host") and shared:
         cmd += ["-fPIC", "-Wl,-z,defs"]       # an unresolved symbol is a link error, not a load error
-    if platform == "darwin64":
+    if platform == "darwin64" and shared:
         cmd += [f"-Wl,-install_name,{out.name}"]
     cmd += ["-o", str(out), *map(str, sources)]
     if platform in ("linux64", "host"):
-        cmd += ["-lm"]
+        cmd += ["-lm", *([] if shared else ["-ldl"])]
     _run(cmd, cwd=build_dir)
 
 
@@ -168,6 +168,28 @@ def compile_shared(sources, out, platform: str, *, include_dirs=(), defines: dic
             result = (build / out.name).read_bytes()   # the win64 import library (.lib) stays behind
         part = out.with_name(out.name + ".part")
         part.write_bytes(result)
+        os.chmod(part, 0o755)
+        part.replace(out)
+    return out
+
+
+def compile_executable(sources, out, platform: str, *, include_dirs=(), defines: dict | None = None) -> Path:
+    """A command-line program for ``platform`` ("linux64", "win64" or "host"; same flags as the libraries),
+    e.g. native/fmu_script_host.c for Windows, run under wine by tools/wine_test.py."""
+    if platform not in ("linux64", "win64", "host"):
+        raise ToolchainError(f"no executables for platform '{platform}' here (linux64, win64, host)")
+    sources = [Path(s).resolve() for s in sources]
+    include_dirs = [Path(d).resolve() for d in include_dirs]
+    out = Path(out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="mrcosim-cc-") as tmp:
+        build = Path(tmp)
+        cc = [host_cc()] if platform == "host" else [*zig_command(), "cc"]
+        target = None if platform == "host" else ZIG_TARGETS[platform][0]
+        _compile_one(cc, target, sources, include_dirs, dict(defines or {}), build / out.name, build, platform,
+                     shared=False)
+        part = out.with_name(out.name + ".part")
+        part.write_bytes((build / out.name).read_bytes())
         os.chmod(part, 0o755)
         part.replace(out)
     return out
