@@ -289,7 +289,7 @@ def test_c_host_runs_the_fmu_and_matches_fmpy(fmu_dir, c_host, tmp_path, name, d
 @pytest.fixture(scope="module")
 def second_build(tmp_path_factory):
     out = tmp_path_factory.mktemp("second_build")
-    build_all(out)
+    build_all(out, kind="python")   # the same kind as the fmu_dir fixture
     return out
 
 

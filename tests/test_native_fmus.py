@@ -87,7 +87,8 @@ def test_native_variables_are_the_python_flavours(fmu_dirs, name):
     assert _variable_rows(native) == _variable_rows(python)
     deps = lambda md: [(u.variable.name, [d.name for d in (u.dependencies or [])]) for u in md.outputs]
     assert deps(native) == deps(python)
-    assert [u.variable.name for u in native.initialUnknowns] == [u.variable.name for u in python.initialUnknowns]
+    initial = lambda md: [(u.variable.name, [d.name for d in (u.dependencies or [])]) for u in md.initialUnknowns]
+    assert initial(native) == initial(python)
 
 
 @pytest.mark.parametrize("name", NAMES)

@@ -124,8 +124,10 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
     units, descriptions, starts, dependencies); the capabilities, log categories and sources differ.
 
     native: needsExecutionTool false, FMU state get/set and serialization, the host's memory
-    callbacks used, ``<SourceFiles>`` listing ``source_files`` (C files under sources/), and
-    InitialUnknowns with their dependencies given (``_initial_dependencies``).
+    callbacks used, ``<SourceFiles>`` listing ``source_files`` (C files under sources/). Both:
+    Outputs with the spec's direct-feedthrough inputs (the union over the variants, measured exact
+    by tests/test_native_fmus.py::test_output_dependencies_are_exact) and InitialUnknowns with their
+    dependencies (``_initial_dependencies``).
     """
     if kind not in KINDS:
         raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}")
@@ -201,12 +203,10 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
     if calculated:
         init = SubElement(structure, "InitialUnknowns")
         for var in calculated:
-            attrs = {"index": str(index[var.name])}
-            if native:
-                deps = _initial_dependencies(spec, var)
-                attrs["dependencies"] = " ".join(str(index[d]) for d in deps)
-                if deps:
-                    attrs["dependenciesKind"] = " ".join("dependent" for _ in deps)
+            deps = _initial_dependencies(spec, var)
+            attrs = {"index": str(index[var.name]), "dependencies": " ".join(str(index[d]) for d in deps)}
+            if deps:
+                attrs["dependenciesKind"] = " ".join("dependent" for _ in deps)
             SubElement(init, "Unknown", attrs)
     indent(root, space="  ")
     return tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
