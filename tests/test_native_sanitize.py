@@ -124,10 +124,17 @@ int main(int argc, char **argv) {
 
 
 @pytest.fixture(scope="module")
-def gcc() -> str:
+def gcc(tmp_path_factory) -> str:
     found = shutil.which("gcc")
     if found is None:
         pytest.fail("gcc is needed: the sanitizer tests compile with gcc -fsanitize=address,undefined")
+    probe = tmp_path_factory.mktemp("sanitizer-probe")
+    (probe / "probe.c").write_text("int main(void) { return 0; }\n", encoding="utf-8")
+    done = subprocess.run([found, "-fsanitize=address,undefined", "-o", str(probe / "probe"), str(probe / "probe.c")],
+                          capture_output=True, text=True)
+    if done.returncode != 0:
+        pytest.fail("gcc cannot link -fsanitize=address,undefined here (install libasan and libubsan): "
+                    + (done.stderr.strip().splitlines() or ["?"])[-1])
     return found
 
 
