@@ -14,11 +14,12 @@ $(STAMP): pyproject.toml
 
 venv: $(STAMP)
 
+# Both flavours: build/fmus/native/ (C, the default the scenarios run) and build/fmus/python/.
 build: $(STAMP)
-	$(BIN)/mrcosim build
+	$(BIN)/mrcosim build --kind all
 
 run: $(STAMP)
-	$(BIN)/mrcosim build
+	$(BIN)/mrcosim build --kind all
 	$(BIN)/mrcosim catalogue
 	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4
 
@@ -30,3 +31,9 @@ test-slow: $(STAMP)
 
 clean:
 	rm -rf build out .pytest_cache
+
+# win64 DLLs of the native FMUs under wine, compared bit for bit with linux64 (not part of `make test`;
+# skips with a message where wine is missing)
+.PHONY: wine-test
+wine-test: $(STAMP)
+	$(BIN)/python tools/wine_test.py

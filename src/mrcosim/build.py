@@ -55,7 +55,6 @@ SRC = Path(__file__).resolve().parent            # src/mrcosim
 REPO = SRC.parents[1]
 FMUS_DIR = REPO / "fmus"
 MODELS_DIR = REPO / "models"
-DEFAULT_OUT = REPO / "build" / "fmus"
 # What an FMU carries of mrcosim: the spec, the slave base and the pure core.
 BUNDLED = ("__init__.py", "spec.py", "fmi_slave.py", "physics")
 GUID_NAMESPACE = uuid.UUID("6f1c1b52-3d0e-4d55-9a57-6d7263736d00")
@@ -72,8 +71,32 @@ LOG_CATEGORIES = {
 }
 
 
+NATIVE_LOG_CATEGORIES = {name: text for name, text in LOG_CATEGORIES.items() if name != "mrcosimRefusal"}
+KINDS = ("native", "python")
+DEFAULT_KIND = "native"   # the kind the master, the scenarios and the CLI use when none is named (parity: tests/test_native_*.py)
+
+
+def kind_dir(kind: str, root: Path | None = None) -> Path:
+    """Where ``mrcosim build --kind KIND`` puts the FMUs by default: build/fmus/<kind>/."""
+    return (Path(root) if root else REPO / "build" / "fmus") / kind
+
+
 class BuildError(RuntimeError):
     pass
+
+
+DEFAULT_OUT = kind_dir(DEFAULT_KIND)
+
+
+def _initial_dependencies(spec: ComponentSpec, var) -> tuple[str, ...]:
+    """Knowns a calculated output depends on at initialization: its direct-feedthrough inputs, the
+    outputs with initial="exact" (the states it starts from) and every parameter (which ones a
+    variant reads is chosen by a parameter, so the union over variants is all of them)."""
+    names = [v.name for v in spec.variables if v.causality == "parameter"]
+    names += [v.name for v in spec.variables if v.causality == "output" and v.exact_start]
+    names += list(var.depends_on)
+    order = {v.name: i for i, v in enumerate(spec.variables)}
+    return tuple(sorted(set(names), key=order.__getitem__))
 
 
 def all_specs() -> dict[str, ComponentSpec]:
@@ -96,7 +119,19 @@ def _initial(var) -> str | None:
     return None
 
 
-def model_description(spec: ComponentSpec, guid: str) -> bytes:
+def model_description(spec: ComponentSpec, guid: str, kind: str = "python", source_files: tuple[str, ...] = ()) -> bytes:
+    """modelDescription.xml of ``spec``: the same variables for either kind (names, value references,
+    units, descriptions, starts, dependencies); the capabilities, log categories and sources differ.
+
+    native: needsExecutionTool false, FMU state get/set and serialization, the host's memory
+    callbacks used, ``<SourceFiles>`` listing ``source_files`` (C files under sources/). Both:
+    Outputs with the spec's direct-feedthrough inputs (the union over the variants, measured exact
+    by tests/test_native_fmus.py::test_output_dependencies_are_exact) and InitialUnknowns with their
+    dependencies (``_initial_dependencies``).
+    """
+    if kind not in KINDS:
+        raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}")
+    native = kind == "native"
     variables = spec.variables
     root = Element("fmiModelDescription", {
         "fmiVersion": "2.0",
@@ -106,22 +141,28 @@ def model_description(spec: ComponentSpec, guid: str) -> bytes:
         "author": "mrcosim",
         "version": __version__,
         "license": "MIT",
-        "generationTool": f"mrcosim {__version__} (pythonfmu {pythonfmu.__version__} runtime)",
+        "generationTool": f"mrcosim {__version__} (native C99)" if native else
+                          f"mrcosim {__version__} (pythonfmu {pythonfmu.__version__} runtime)",
         "variableNamingConvention": "structured",
         "numberOfEventIndicators": "0",
     })
-    SubElement(root, "CoSimulation", {
+    flag = {True: "true", False: "false"}
+    cosim = SubElement(root, "CoSimulation", {
         "modelIdentifier": spec.name,
-        "needsExecutionTool": "true",
+        "needsExecutionTool": flag[not native],
         "canHandleVariableCommunicationStepSize": "true",
         "canInterpolateInputs": "false",
         "maxOutputDerivativeOrder": "0",
         "canRunAsynchronuously": "false",
         "canBeInstantiatedOnlyOncePerProcess": "false",
-        "canNotUseMemoryManagementFunctions": "true",
-        "canGetAndSetFMUstate": "false",
-        "canSerializeFMUstate": "false",
+        "canNotUseMemoryManagementFunctions": flag[not native],
+        "canGetAndSetFMUstate": flag[native],
+        "canSerializeFMUstate": flag[native],
     })
+    if source_files:
+        files = SubElement(cosim, "SourceFiles")
+        for name in source_files:
+            SubElement(files, "File", {"name": name})
     units = sorted({v.unit for v in variables if v.unit})
     unknown = [u for u in units if u not in UNITS]
     if unknown:
@@ -131,7 +172,7 @@ def model_description(spec: ComponentSpec, guid: str) -> bytes:
         SubElement(SubElement(unit_defs, "Unit", {"name": unit}), "BaseUnit",
                    {k: str(e) for k, e in UNITS[unit].items()})
     cats = SubElement(root, "LogCategories")
-    for name, text in LOG_CATEGORIES.items():
+    for name, text in (NATIVE_LOG_CATEGORIES if native else LOG_CATEGORIES).items():
         SubElement(cats, "Category", {"name": name, "description": text})
     SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stopTime": "1.0", "stepSize": "0.001"})
     mvars = SubElement(root, "ModelVariables")
@@ -162,7 +203,11 @@ def model_description(spec: ComponentSpec, guid: str) -> bytes:
     if calculated:
         init = SubElement(structure, "InitialUnknowns")
         for var in calculated:
-            SubElement(init, "Unknown", {"index": str(index[var.name])})
+            deps = _initial_dependencies(spec, var)
+            attrs = {"index": str(index[var.name]), "dependencies": " ".join(str(index[d]) for d in deps)}
+            if deps:
+                attrs["dependenciesKind"] = " ".join("dependent" for _ in deps)
+            SubElement(init, "Unknown", attrs)
     indent(root, space="  ")
     return tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
 
@@ -219,6 +264,86 @@ def guard_table(spec: ComponentSpec) -> str:
     return "\n".join(lines) + "\n"
 
 
+# ------------------------------------------------------------------ native flavour: generated C tables
+
+_MC_TYPES = {"Real": "MC_REAL", "Integer": "MC_INTEGER", "Boolean": "MC_BOOLEAN", "String": "MC_STRING"}
+_MC_CAUSALITY = {"parameter": "MC_PARAMETER", "calculatedParameter": "MC_CALCULATED_PARAMETER",
+                 "input": "MC_INPUT", "output": "MC_OUTPUT", "local": "MC_LOCAL", "independent": "MC_INDEPENDENT"}
+_MC_VARIABILITY = {"constant": "MC_CONSTANT", "fixed": "MC_FIXED", "tunable": "MC_TUNABLE",
+                   "discrete": "MC_DISCRETE", "continuous": "MC_CONTINUOUS"}
+_MC_INITIAL = {None: "MC_INITIAL_NONE", "exact": "MC_INITIAL_EXACT", "approx": "MC_INITIAL_APPROX",
+               "calculated": "MC_INITIAL_CALCULATED"}
+_C_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*\Z")
+ZERO_GUID = "00000000-0000-0000-0000-000000000000"
+
+
+def c_identifier(name: str) -> str:
+    """The C name of a variable: its FMI name with '.' -> '_' (``VR_<identifier>`` is its value reference)."""
+    ident = name.replace(".", "_")
+    if not _C_IDENTIFIER.match(ident):
+        raise BuildError(f"variable '{name}' has no C identifier ('{ident}')")
+    return ident
+
+
+def _c_double(value: float) -> str:
+    text = repr(float(value))
+    if text in ("nan", "inf", "-inf"):
+        raise BuildError(f"start value {text} has no C literal")
+    return text
+
+
+def _c_limit(value: int) -> str:
+    if value < 0:
+        return f"({value + 1}LL - 1)"   # the most negative literal is not a C constant on its own
+    return f"{value}LL"
+
+
+def model_vars_header(spec: ComponentSpec, guid: str) -> str:
+    """``model_vars.h`` of a native FMU (contract: native/fmi2/model.h), generated from the spec.
+
+    Value reference = index in ``spec.variables``, as in modelDescription.xml. Also carries the
+    bounds of ``mrcosim.physics.limits`` as ``MC_LIMIT_<NAME>`` and the variant names.
+    """
+    from .physics import limits
+    variables = spec.variables
+    idents = [c_identifier(v.name) for v in variables]
+    clash = sorted({i for i in idents if idents.count(i) > 1})
+    if clash:
+        raise BuildError(f"{spec.name}: variables share C identifiers {clash}")
+    lines = ["/* model_vars.h: generated by mrcosim.build from mrcosim.spec; do not edit. */",
+             "#ifndef MRCOSIM_MODEL_VARS_H", "#define MRCOSIM_MODEL_VARS_H", "",
+             f"#define MODEL_IDENTIFIER {spec.name}",
+             f"#define MODEL_NAME {_c_string(spec.name)}",
+             f"#define MODEL_GUID {_c_string('{' + guid + '}')}",
+             f"#define MODEL_N_VARIABLES {len(variables)}", ""]
+    if spec.variant_key:
+        lines += [f"#define MODEL_VARIANT_KEY {_c_string(spec.variant_key)}",
+                  f"#define MODEL_N_VARIANTS {len(spec.variants)}",
+                  "#define MODEL_VARIANT_NAMES " + ", ".join(_c_string(v) for v in spec.variants), ""]
+    lines.append("/* bounds of mrcosim.physics.limits */")
+    for name in sorted(vars(limits)):
+        value = getattr(limits, name)
+        if name.isupper() and isinstance(value, int):
+            lines.append(f"#define MC_LIMIT_{name} {_c_limit(value)}")
+    lines += ["", "/* value references */", "enum {"]
+    for vr, ident in enumerate(idents):
+        lines.append(f"    VR_{ident} = {vr},")
+    lines += ["};", "", "#ifdef MC_DEFINE_VARIABLE_TABLE",
+              "static const mc_variable MODEL_VARIABLES[MODEL_N_VARIABLES] = {"]
+    for vr, var in enumerate(variables):
+        real, integer, string = "0.0", "0", "NULL"
+        if var.type == "Real":
+            real = _c_double(var.start)
+        elif var.type in ("Integer", "Boolean"):
+            integer = str(int(var.start))
+        elif var.type == "String":
+            string = _c_string(str(var.start))
+        lines.append(f"    /* {vr} */ {{{_c_string(var.name)}, {_MC_TYPES[var.type]}, {_MC_CAUSALITY[var.causality]}, "
+                     f"{_MC_VARIABILITY[var.variability]}, {_MC_INITIAL[_initial(var)]}, {real}, {integer}, {string}}},")
+    lines += ["};", "#endif", "", "#endif"]
+    return "\n".join(lines) + "\n"
+
+
 def _fmi_headers() -> Path:
     import fmpy   # its c-code/ holds the FMI 2.0 headers of the standard
     return Path(fmpy.__file__).parent / "c-code"
@@ -256,7 +381,7 @@ def _guard_binary(spec: ComponentSpec, guid: str) -> bytes:
         out = work / f"{spec.name}.so"
         _run([cc, "-shared", "-fPIC", "-O2", "-std=gnu11", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
               "-s", f"-ffile-prefix-map={GUARD_SOURCE.parent}=.", f"-ffile-prefix-map={work}=.",
-              f"-I{_fmi_headers()}", f"-I{work}",
+              f"-ffile-prefix-map={FMI2_DIR}=.", f"-I{_fmi_headers()}", f"-I{work}", f"-I{FMI2_DIR}",
               f"-DMRCOSIM_GUID={_c_string('{' + guid + '}')}",
               f"-DMRCOSIM_INNER={_c_string(spec.name + INNER_SUFFIX + '.so')}",
               f"-DMRCOSIM_LIBPYTHON={_c_string(_libpython_soname())}",
@@ -338,11 +463,13 @@ def content_guid(spec: ComponentSpec, files: dict[str, bytes]) -> str:
         digest.update(name.encode())
         digest.update(hashlib.sha256(files[name]).digest())
     digest.update(b"guard:" + hashlib.sha256(GUARD_SOURCE.read_bytes()).digest())
+    digest.update(b"common:" + hashlib.sha256((FMI2_DIR / "fmi2_common.h").read_bytes()).digest())
     digest.update(b"table:" + hashlib.sha256(guard_table(spec).encode("utf-8")).digest())
     return str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
 
 
-def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT) -> Path:
+def build_python_fmu(spec: ComponentSpec, out_dir: Path) -> Path:
+    """The Python flavour: pythonfmu runtime behind the FMI 2.0 guard (module docstring)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     files = _resource_files(spec)
@@ -350,6 +477,11 @@ def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT) -> Path:
     guid = content_guid(spec, files)
     files[f"binaries/linux64/{spec.name}.so"] = _guard_binary(spec, guid)
     files["modelDescription.xml"] = model_description(spec, guid)
+    return _write_archive(files, out_dir / f"{spec.name}.fmu")
+
+
+def _write_archive(files: dict[str, bytes], target: Path) -> Path:
+    """Zip ``files`` in name order with fixed timestamps; written to a .part file, then renamed."""
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
         for name in sorted(files):
@@ -358,16 +490,144 @@ def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT) -> Path:
             info.external_attr = 0o644 << 16
             info.create_system = 3
             zf.writestr(info, files[name])
-    target = out_dir / f"{spec.name}.fmu"
     tmp = target.with_suffix(".fmu.part")
     tmp.write_bytes(buffer.getvalue())
     tmp.replace(target)
     return target
 
 
-def build_all(out_dir: Path = DEFAULT_OUT, names: list[str] | None = None) -> list[Path]:
+NATIVE_PLATFORMS = ("linux64", "win64", "darwin64")
+
+
+def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT, kind: str = DEFAULT_KIND,
+              platforms: tuple[str, ...] = NATIVE_PLATFORMS) -> Path:
+    """``out_dir/<Name>.fmu`` of the given kind (``platforms``: binaries of a native FMU)."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    if kind == "native":
+        return build_native_fmu(spec, out_dir, platforms)
+    if kind == "python":
+        return build_python_fmu(spec, out_dir)
+    raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}")
+
+
+def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind: str = DEFAULT_KIND,
+              platforms: tuple[str, ...] = NATIVE_PLATFORMS) -> list[Path]:
+    """Build the named FMUs (default: all) of ``kind`` into ``out_dir`` (default ``kind_dir(kind)``).
+
+    ``kind="all"`` builds both kinds, each into ``out_dir/<kind>`` (default build/fmus/<kind>).
+    """
     specs = all_specs()
     unknown = sorted(set(names or []) - set(specs))
     if unknown:
         raise BuildError(f"unknown FMU(s) {unknown}; known: {sorted(specs)}")
-    return [build_fmu(specs[n], out_dir) for n in (names or specs)]
+    if kind == "all":
+        return [p for k in KINDS for p in build_all(kind_dir(k, out_dir), names, k, platforms)]
+    if kind not in KINDS:
+        raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}, all")
+    out = Path(out_dir) if out_dir is not None else kind_dir(kind)
+    return [build_fmu(specs[n], out, kind, platforms) for n in (names or specs)]
+
+
+# ------------------------------------------------------------------ native flavour: the archive
+
+NATIVE_DIR = SRC / "native"
+FMI2_DIR = NATIVE_DIR / "fmi2"
+PHYSICS_DIR = NATIVE_DIR / "physics"
+FMI2_LAYER = ("fmi2_cs.c", "fmi2_common.h", "model.h")
+FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+_INCLUDE_RE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
+LIBRARY_SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
+
+
+def _physics_closure(start: list[Path]) -> list[Path]:
+    """Every native/physics file the given C files need: the headers they include (transitively) and
+    the .c file beside each such header."""
+    found: dict[str, Path] = {}
+    todo = list(start)
+    while todo:
+        text = todo.pop().read_text(encoding="utf-8")
+        for header in _INCLUDE_RE.findall(text):
+            for candidate in (PHYSICS_DIR / header, PHYSICS_DIR / (Path(header).stem + ".c")):
+                if candidate.is_file() and candidate.name not in found:
+                    found[candidate.name] = candidate
+                    todo.append(candidate)
+    return [found[n] for n in sorted(found)]
+
+
+def native_sources(spec: ComponentSpec, guid: str) -> dict[str, bytes]:
+    """sources/ of a native FMU, flat: file name -> bytes (model_vars.h generated with ``guid``)."""
+    model = FMUS_DIR / spec.name / "model.c"
+    if not model.is_file():
+        raise BuildError(f"{spec.name}: native model code {model} is missing")
+    layer = [FMI2_DIR / n for n in FMI2_LAYER]
+    files = {p.name: p.read_bytes() for p in layer}
+    files["model.c"] = model.read_bytes()
+    for path in _physics_closure([model, *layer]):
+        if path.name in files:
+            raise BuildError(f"{spec.name}: two source files named {path.name}")
+        files[path.name] = path.read_bytes()
+    for name in FMI_HEADERS:
+        files[name] = (_fmi_headers() / name).read_bytes()
+    files["model_vars.h"] = model_vars_header(spec, guid).encode("utf-8")
+    return files
+
+
+def _c_files(sources: dict[str, bytes]) -> tuple[str, ...]:
+    return tuple(n for n in sorted(sources) if n.endswith(".c"))
+
+
+def _compile_native(sources: dict[str, bytes], platform: str, name: str) -> bytes:
+    """The shared library of ``sources`` for ``platform``, through N4's mrcosim.native.toolchain."""
+    from .native import toolchain
+    with tempfile.TemporaryDirectory(prefix="mrcosim-native-") as tmp:
+        work = Path(tmp) / "sources"
+        work.mkdir()
+        for file_name, data in sources.items():
+            (work / file_name).write_bytes(data)
+        out = Path(tmp) / f"{name}{LIBRARY_SUFFIX.get(platform, '.so')}"
+        try:
+            toolchain.compile_library([work / n for n in _c_files(sources)], [work], platform, out)
+        except toolchain.ToolchainError as exc:
+            raise BuildError(f"{name}: {platform} binary: {exc}") from None
+        return out.read_bytes()
+
+
+def native_guid(spec: ComponentSpec, files: dict[str, bytes]) -> str:
+    """UUID5 of modelDescription.xml and every archive file with a zero GUID (no binaries: they are
+    compiled from the sources, which are hashed)."""
+    digest = hashlib.sha256(b"native")
+    for name in sorted(files):
+        digest.update(name.encode())
+        digest.update(hashlib.sha256(files[name]).digest())
+    return str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
+
+
+def build_native_fmu(spec: ComponentSpec, out_dir: Path, platforms: tuple[str, ...] = NATIVE_PLATFORMS) -> Path:
+    """The native flavour: C99 model code behind the shared FMI 2.0 layer, a source FMU with binaries.
+
+    Archive: modelDescription.xml (the Python flavour's variables; native capabilities),
+    sources/ (everything needed to compile: the layer, model.c, the physics it includes, the
+    generated model_vars.h, the FMI 2.0 headers), binaries/<platform>/<Name>.<so|dll|dylib> for each
+    of ``platforms``, documentation/README.md. No resources/: the parameter defaults are compiled in.
+    """
+    unknown = [p for p in platforms if p not in LIBRARY_SUFFIX]
+    if unknown:
+        raise BuildError(f"unknown platform(s) {unknown}; known: {', '.join(LIBRARY_SUFFIX)}")
+
+    def archive(guid: str) -> dict[str, bytes]:
+        sources = native_sources(spec, guid)
+        files = {f"sources/{n}": data for n, data in sources.items()}
+        files["modelDescription.xml"] = model_description(spec, guid, "native", _c_files(sources))
+        readme = FMUS_DIR / spec.name / "README.md"
+        if readme.is_file():
+            files["documentation/README.md"] = readme.read_bytes()
+        return files
+
+    guid = native_guid(spec, archive(ZERO_GUID))
+    files = archive(guid)
+    sources = {n[len("sources/"):]: d for n, d in files.items() if n.startswith("sources/")}
+    for platform in platforms:
+        files[f"binaries/{platform}/{spec.name}{LIBRARY_SUFFIX[platform]}"] = \
+            _compile_native(sources, platform, spec.name)
+    return _write_archive(files, Path(out_dir) / f"{spec.name}.fmu")

@@ -94,7 +94,7 @@ def register(sub) -> None:
     p.add_argument("--parameters", choices=("inline", "ssv"), default="inline",
                    help="parameter values inside the SSD (inline, default) or in resources/<Component>.ssv")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
-    p.add_argument("--fmu-dir", help="folder with built FMUs (default: build/fmus, built if missing)")
+    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
     p.set_defaults(func=cmd_export_ssp)
 
     p = sub.add_parser("libcosim", help="run an .ssp in libcosim (Open Simulation Platform), write results.csv")
@@ -114,11 +114,13 @@ def register(sub) -> None:
     p.add_argument("--seed", type=int, help="Road seed (default: the scenario's first seed, if any)")
     p.add_argument("--out", required=True, help="output .fmu file")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
-    p.add_argument("--fmu-dir", help="folder with built FMUs (default: build/fmus, built if missing)")
+    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
     p.set_defaults(func=cmd_export_container)
 
     p = sub.add_parser("validate", help="FMU compliance suite: fmpy, FMI XSD, C host, cross-check, call sequences")
-    p.add_argument("fmus", nargs="*", help="FMU files (default: every FMU of the project, in build/fmus)")
+    p.add_argument("fmus", nargs="*", help="FMU files (default: every FMU of the project, in build/fmus/<kind>)")
+    p.add_argument("--kind", choices=("native", "python", "all"),
+                   help="which flavour's FMUs to check when no files are named (default: the default kind)")
     p.add_argument("--json", help="also write the report as JSON to this file")
     p.add_argument("--cross-check-dir", help="root of the FMI cross-check tree (default build/cross-check)")
     p.set_defaults(func=cmd_validate)
