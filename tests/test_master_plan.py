@@ -189,3 +189,17 @@ def test_recorder_observing_without_start_records_the_same_samples(fmu_dir):
     assert growing.rows.shape == planned.rows.shape == (16, len(variables))
     np.testing.assert_array_equal(growing.rows, planned.rows)
     np.testing.assert_array_equal(growing.time, planned.time)
+
+
+def test_cli_print_plan_prints_the_documented_calls_and_runs_nothing(fmu_dir, tmp_path):
+    import subprocess
+    import sys
+    scenario = models_dir().parent / "scenarios" / "paper-table4.toml"
+    proc = subprocess.run([sys.executable, "-m", "mrcosim.cli", "run", str(scenario), "--print-plan",
+                           "--fmu-dir", str(fmu_dir)], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    want = docstring_counts()["jacobi"]
+    assert f"every macro step: {want['getReal']} getReal, {want['setReal']} setReal, {want['doStep']} doStep" \
+        in proc.stdout
+    assert "observers: recorder" in proc.stdout
+    assert not (tmp_path / "out").exists()
