@@ -201,6 +201,14 @@ def test_an_ssd_source_outside_the_ssd_folder_is_refused(tmp_path, source):
     assert str(path) in str(info.value) and "Controller" in str(info.value) and repr(source) in str(info.value)
 
 
+@pytest.mark.parametrize("source", ESCAPING_SOURCES)
+def test_resolve_source_refuses_what_read_ssd_refuses(tmp_path, source):
+    from mrcosim.master.ssp import resolve_source
+    assert resolve_source("resources/./Damper.fmu", tmp_path) == tmp_path / "resources" / "Damper.fmu"
+    with pytest.raises(SystemStructureError, match="component source"):
+        resolve_source(source, tmp_path)
+
+
 @pytest.mark.parametrize("runner", ["libcosim", "ours"])
 def test_an_ssp_whose_source_climbs_out_is_refused_by_libcosim_and_our_master(exported_ssp, tmp_path, runner):
     from mrcosim.exchange.libcosim import run_libcosim, run_ours
