@@ -356,3 +356,21 @@ def test_the_written_csv_is_the_same_text_as_repr_of_each_value(tmp_path):
     lines = (tmp_path / "r.csv").read_text().splitlines()
     assert lines[0] == '"time","A.x","A.y"'
     assert lines[1:] == [",".join(repr(float(columns[n][i])) for n in columns) for i in range(5)]
+
+
+def test_without_an_atomic_exchange_two_renames_replace_the_folder(earlier, fmu_dir, monkeypatch):
+    out, files = earlier                                  # as on file systems or systems without RENAME_EXCHANGE
+    monkeypatch.setattr(results, "_exchange", lambda a, b: False)
+    assert cli_run(out, fmu_dir, "--stop-time", "0.02") == 0
+    assert json.loads((out / "summary.json").read_text())["experiment"]["stop_time"] == 0.02
+    assert leftovers(out) == [] and sorted(snapshot(out)) == sorted(files)
+
+
+def test_an_out_that_is_a_link_to_a_folder_keeps_the_link(earlier, fmu_dir, tmp_path):
+    out, _ = earlier
+    link = tmp_path / "latest"
+    link.symlink_to(out, target_is_directory=True)
+    assert cli_run(link, fmu_dir, "--stop-time", "0.02") == 0
+    assert link.is_symlink() and link.resolve() == out.resolve()
+    assert json.loads((out / "summary.json").read_text())["experiment"]["stop_time"] == 0.02
+    assert leftovers(out) == []
