@@ -163,7 +163,7 @@ def test_a_folder_of_an_older_mrcosim_without_manifest_is_replaced(earlier, fmu_
 # ----------------------------------------------------------------- disk and permission errors while writing
 
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EACCES, errno.EROFS], ids=["ENOSPC", "EACCES", "EROFS"])
-def test_a_disk_error_while_writing_is_one_line_and_keeps_the_earlier_results(earlier, fmu_dir, capsys,
+def test_a_disk_error_while_writing_is_one_line_keeps_the_earlier_results_and_prints_the_kpis(earlier, fmu_dir, capsys,
                                                                               monkeypatch, code):
     out, files = earlier
     calls = []
@@ -177,7 +177,9 @@ def test_a_disk_error_while_writing_is_one_line_and_keeps_the_earlier_results(ea
     monkeypatch.setattr(results, "write_mat", failing)
     capsys.readouterr()
     assert cli_run(out, fmu_dir, "--stop-time", "0.02") == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    printed = capsys.readouterr()
+    assert all(case in printed.out for case in BUMP_CASES) and "rms_body_acceleration" in printed.out  # KPIs kept
+    err = printed.err.strip().splitlines()
     assert len(err) == 1
     assert err[0].startswith(f"mrcosim: error: cannot write results to {out}/: {results._REASONS[code]}")
     assert snapshot(out) == files and leftovers(out) == []

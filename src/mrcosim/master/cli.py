@@ -26,6 +26,8 @@ def cmd_run(args) -> int:
         out = Path(args.out) if args.out else Path("out") / scenario.name
         result = run(scenario, fmu_dir=args.fmu_dir, out=out, progress=True)
     except (ScenarioError, ConfigurationError, SystemStructureError, OutputError) as exc:
+        if getattr(exc, "result", None) is not None:
+            print(table(exc.result))   # the writing failed, the KPIs were computed
         raise UserError(str(exc)) from None
     except RunInterrupted as exc:
         result, interrupted = exc.result, True

@@ -283,8 +283,9 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
         progress: bool = False) -> Result:
     """Run a scenario (path, dict or Scenario) and return its Result; write files if ``out`` is given.
 
-    Ctrl-C: RunInterrupted (module docstring); ``out`` unusable or a disk error: results.OutputError."""
-    from .results import check_output, output_lock, write_results
+    Ctrl-C: RunInterrupted (module docstring); ``out`` unusable or a disk error: results.OutputError (after
+    the runs, with the Result as its ``result``)."""
+    from .results import OutputError, check_output, output_lock, write_results
     scenario = source if isinstance(source, Scenario) else load_scenario(source, overrides)
     if out is not None:
         check_output(Path(out))
@@ -294,7 +295,11 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
         with output_lock(Path(out)) if out is not None else contextlib.nullcontext():
             result = _run_plans(scenario, plans, stop, progress)
             if out is not None and result.runs:   # interrupted before the first step: nothing replaces the old
-                write_results(result, Path(out))
+                try:
+                    write_results(result, Path(out))
+                except OutputError as exc:
+                    exc.result = result   # a full disk loses the files, not what was computed
+                    raise
     if result.interrupted:
         raise RunInterrupted(result)
     return result
