@@ -163,7 +163,7 @@ def test_a_folder_of_an_older_mrcosim_without_manifest_is_replaced(earlier, fmu_
 # ----------------------------------------------------------------- disk and permission errors while writing
 
 @pytest.mark.parametrize("code", [errno.ENOSPC, errno.EACCES, errno.EROFS], ids=["ENOSPC", "EACCES", "EROFS"])
-def test_a_disk_error_while_writing_is_one_line_and_keeps_the_earlier_results(earlier, fmu_dir, capsys,
+def test_a_disk_error_while_writing_is_one_line_keeps_the_earlier_results_and_prints_the_kpis(earlier, fmu_dir, capsys,
                                                                               monkeypatch, code):
     out, files = earlier
     calls = []
@@ -177,7 +177,9 @@ def test_a_disk_error_while_writing_is_one_line_and_keeps_the_earlier_results(ea
     monkeypatch.setattr(results, "write_mat", failing)
     capsys.readouterr()
     assert cli_run(out, fmu_dir, "--stop-time", "0.02") == 2
-    err = capsys.readouterr().err.strip().splitlines()
+    printed = capsys.readouterr()
+    assert all(case in printed.out for case in BUMP_CASES) and "rms_body_acceleration" in printed.out  # KPIs kept
+    err = printed.err.strip().splitlines()
     assert len(err) == 1
     assert err[0].startswith(f"mrcosim: error: cannot write results to {out}/: {results._REASONS[code]}")
     assert snapshot(out) == files and leftovers(out) == []
@@ -356,3 +358,21 @@ def test_the_written_csv_is_the_same_text_as_repr_of_each_value(tmp_path):
     lines = (tmp_path / "r.csv").read_text().splitlines()
     assert lines[0] == '"time","A.x","A.y"'
     assert lines[1:] == [",".join(repr(float(columns[n][i])) for n in columns) for i in range(5)]
+
+
+def test_without_an_atomic_exchange_two_renames_replace_the_folder(earlier, fmu_dir, monkeypatch):
+    out, files = earlier                                  # as on file systems or systems without RENAME_EXCHANGE
+    monkeypatch.setattr(results, "_exchange", lambda a, b: False)
+    assert cli_run(out, fmu_dir, "--stop-time", "0.02") == 0
+    assert json.loads((out / "summary.json").read_text())["experiment"]["stop_time"] == 0.02
+    assert leftovers(out) == [] and sorted(snapshot(out)) == sorted(files)
+
+
+def test_an_out_that_is_a_link_to_a_folder_keeps_the_link(earlier, fmu_dir, tmp_path):
+    out, _ = earlier
+    link = tmp_path / "latest"
+    link.symlink_to(out, target_is_directory=True)
+    assert cli_run(link, fmu_dir, "--stop-time", "0.02") == 0
+    assert link.is_symlink() and link.resolve() == out.resolve()
+    assert json.loads((out / "summary.json").read_text())["experiment"]["stop_time"] == 0.02
+    assert leftovers(out) == []

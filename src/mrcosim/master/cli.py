@@ -34,6 +34,8 @@ def cmd_run(args) -> int:
             from ..sweep.cli import run_on_engine
             result = run_on_engine(scenario, args, fmu_dir, out)
     except (ScenarioError, ConfigurationError, SystemStructureError, OutputError) as exc:
+        if getattr(exc, "result", None) is not None:
+            print(table(exc.result))   # the writing failed, the KPIs were computed
         raise UserError(str(exc)) from None
     except RunInterrupted as exc:
         result, interrupted = exc.result, True
