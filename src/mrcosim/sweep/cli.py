@@ -43,18 +43,28 @@ def run_on_engine(args, overrides):
         raise SystemExit(EXIT_INTERRUPTED) from None
 
 
-def cmd_sweep(args) -> int:
+def _load(loader, path, fmu_dir):
+    """A sweep or tune file, validated; what is wrong with it becomes one UserError line."""
     from ..cli import UserError
     from ..master.cosim import ConfigurationError
     from ..master.ssp import SystemStructureError
-    from .definition import SweepError, load_sweep
-    from .study import run_sweep
+    from .definition import SweepError
     try:
-        sweep = load_sweep(args.sweep, fmu_dir=args.fmu_dir)
+        return loader(path, fmu_dir=fmu_dir)
     except (SweepError, ConfigurationError, SystemStructureError) as exc:
         raise UserError(str(exc)) from None
+
+
+def _log(message: str) -> None:
+    print(message, file=sys.stderr, flush=True)
+
+
+def cmd_sweep(args) -> int:
+    from .definition import load_sweep
+    from .study import run_sweep
+    sweep = _load(load_sweep, args.sweep, args.fmu_dir)
     out = Path(args.out) if args.out else Path("out") / "sweeps" / Path(args.sweep).stem
-    log = lambda msg: print(msg, file=sys.stderr, flush=True)   # noqa: E731
+    log = _log
     outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, series=args.series,
                         fmu_dir=args.fmu_dir, log=log)
     failed = [r for r in outcome.rows if r["status"] != "ok"]
@@ -71,16 +81,11 @@ def cmd_sweep(args) -> int:
 
 def cmd_tune(args) -> int:
     from ..cli import UserError
-    from ..master.cosim import ConfigurationError
-    from ..master.ssp import SystemStructureError
     from .definition import SweepError
     from .tune import format_report, load_tune, tune
-    try:
-        spec = load_tune(args.tune, fmu_dir=args.fmu_dir)
-    except (SweepError, ConfigurationError, SystemStructureError) as exc:
-        raise UserError(str(exc)) from None
+    spec = _load(load_tune, args.tune, args.fmu_dir)
     out = Path(args.out) if args.out else Path("out") / "tune" / Path(args.tune).stem
-    log = lambda msg: print(msg, file=sys.stderr, flush=True)   # noqa: E731
+    log = _log
     try:
         doc = tune(spec, out, workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir, log=log)
     except SweepError as exc:
