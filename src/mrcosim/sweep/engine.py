@@ -30,6 +30,9 @@ from typing import Callable, Iterable
 from .point import STATUS_LOST, Bundle, PointTask, run_point
 
 DEFAULT_RETRIES = 3
+WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
+"""Dask settings for the LocalCluster's workers; for a cluster's own workers, set them in their
+environment: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False (docs/sweeps.md)."""
 
 
 def default_workers() -> int:
@@ -72,13 +75,17 @@ class Engine:
     def __enter__(self) -> "Engine":
         if self.in_process or self.client is not None:
             return self
+        import dask
         from distributed import Client, LocalCluster
         if self.scheduler:
             self.client = Client(self.scheduler, timeout="30s")
         else:
-            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                         host="127.0.0.1", dashboard_address=None,
-                                         silence_logs=logging.ERROR)
+            # the nannies hand this configuration to their workers: no statistical profiler sampling
+            # the point's stack every 10 ms, a slower system monitor (both CPU taken from the points)
+            with dask.config.set(WORKER_CONFIG):
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                             host="127.0.0.1", dashboard_address=None,
+                                             silence_logs=logging.ERROR)
             self.client = Client(self._cluster)
         return self
 
