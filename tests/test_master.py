@@ -545,6 +545,18 @@ def test_results_mat_loads_with_scipy(written):
                                   result.runs[0].columns["Vehicle.body_acceleration"])
 
 
+def test_results_mat_is_the_same_bytes_when_written_again_later(written, tmp_path):
+    # scipy's header carries the creation time; ours is fixed, so a run gives the same bytes every time
+    import time
+    from mrcosim.master.results import write_mat
+    result, _ = written
+    meta = {"scenario": "s", "case": "c", "seed": 1, "complete": 1, "error": ""}
+    write_mat(tmp_path / "first.mat", result.runs[0].columns, meta)
+    time.sleep(1.1)   # past the one-second resolution of scipy's asctime()
+    write_mat(tmp_path / "again.mat", result.runs[0].columns, meta)
+    assert (tmp_path / "again.mat").read_bytes() == (tmp_path / "first.mat").read_bytes()
+
+
 @pytest.mark.parametrize("name", ["time_histories.png", "kpis.png"])
 def test_plots_are_png_files(written, name):
     _, out = written

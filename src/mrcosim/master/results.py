@@ -35,6 +35,7 @@ import contextlib
 import ctypes
 import errno
 import glob
+import io
 import json
 import math
 import os
@@ -83,7 +84,16 @@ def write_mat(path: Path, columns: dict[str, np.ndarray], meta: dict) -> None:
             continue
         comp, var = name.split(".", 1)
         structs.setdefault(comp, {})[var.replace(".", "_")] = values
-    savemat(str(path), {"time": columns["time"], **structs, "info": meta}, oned_as="column")
+    buffer = io.BytesIO()
+    savemat(buffer, {"time": columns["time"], **structs, "info": meta}, oned_as="column")
+    data = bytearray(buffer.getvalue())
+    # The 116-byte text header carries scipy's creation time: a fixed text, so that the same run gives the
+    # same bytes (determinism across runs and worker counts, mrcosim run --jobs).
+    data[:116] = _MAT_HEADER
+    path.write_bytes(bytes(data))
+
+
+_MAT_HEADER = "MATLAB 5.0 MAT-file, Platform: any, written by mrcosim".ljust(116).encode("ascii")
 
 
 def _finite(value):
