@@ -4,9 +4,11 @@
  * mrcosim.spec) and compiles this file with the host cc.
  *
  * One 1 ms step, in the order of a Gauss-Seidel co-simulation pass: road height and velocity at t,
- * the Vehicle's outputs, the Controller's current, the Damper's force and force-velocity gradient
- * (its state advanced over the step with the relative motion held to first order), then the
- * Vehicle's RK4 sub-steps with that force linearised.
+ * the Vehicle's outputs (with the previous damper force), the Controller's current, the Damper's
+ * force and force-velocity gradient (its state advanced over the step with the relative motion
+ * held), then the Vehicle's RK4 sub-steps with that force linearised. The checksum is the sum of
+ * the squared body acceleration (m^2/s^4), which keeps the work live. A speed limit, not a physics
+ * reference: the parity tests and mrcosim.reference are that.
  *
  * usage: bench_monolith CONTROLLER_VARIANT DAMPER_VARIANT STEPS REPEATS
  * prints: us_per_step checksum   (best of REPEATS runs of STEPS steps; the checksum keeps the work live)
@@ -87,14 +89,15 @@ int main(int argc, char **argv) {
         if (damper_substeps(h, P_Damper_max_internal_step, 1000000L, &substeps, message, sizeof message))
             FAIL("damper");
         damper_initial_state(&damper, 0.0, 0.0, state);
+        double force = 0.0;   /* the damper force of the previous step: the Vehicle's feedthrough input */
         checksum = 0.0;
         start = now();
         for (long k = 0; k < steps; k++) {
-            double t = k * h, zr, zr_dot, current, applied, force, gradient;
+            double t = k * h, zr, zr_dot, current, applied, gradient;
             control_inputs u;
             if (mrc_road_height_at(&road, t, &zr, message, sizeof message) ||
                 mrc_road_velocity_at(&road, t, &zr_dot, message, sizeof message)) FAIL("road");
-            mrc_vehicle_outputs(x, &vp, zr, 0.0, out);
+            mrc_vehicle_outputs(x, &vp, zr, force, out);
             u.body_acceleration = out[MRC_VEHICLE_BODY_ACCELERATION];
             u.body_velocity = out[MRC_VEHICLE_BODY_VELOCITY];
             u.wheel_velocity = out[MRC_VEHICLE_WHEEL_VELOCITY];
