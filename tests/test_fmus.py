@@ -323,7 +323,7 @@ def test_guid_changes_when_a_model_file_changes(fmu_dir, tmp_path, monkeypatch):
     target = models / "vehicle-quarter-car-meng-zhou-2019.toml"
     target.write_text(target.read_text(encoding="utf-8") + "\n# edited\n", encoding="utf-8")
     monkeypatch.setattr(build, "MODELS_DIR", models)
-    rebuilt = build.build_fmu(SPECS["Road"], tmp_path / "out")
+    rebuilt = build.build_fmu(SPECS["Road"], tmp_path / "out", kind="python")   # carries models/ in resources
     before = _model_description_bytes(fmu_dir / "Road.fmu").decode()
     after = _model_description_bytes(rebuilt).decode()
     guid = re.compile(r'guid="\{[0-9a-f-]+\}"')
