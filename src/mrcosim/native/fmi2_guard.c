@@ -175,44 +175,15 @@ __attribute__((constructor)) static void guard_load(void) {
 /* ------------------------------------------------------------------ instances and logging */
 
 typedef struct {
-    char *name;
-    fmi2CallbackFunctions host;      /* the host's callbacks, copied */
+    fmi2_core core;                  /* names, the host's callbacks, state, debug logging (fmi2/fmi2_common.h) */
     fmi2CallbackFunctions to_inner;  /* what the pythonfmu instance gets: our logger, env = this */
     fmi2Component inner;
-    int state;
     int refused;                     /* the slave logged a refusal (REFUSAL_CATEGORY) in this call */
-    int logging_on;
-    size_t n_categories;
-    char **categories;
 } Guard;
 
-/* Log "<Model> '<instance>': <message>" to a host logger. */
-static void vlog_host(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *fmt,
-                      va_list args) {
-    char text[2048];
-    int k = snprintf(text, sizeof text, "%s '%s': ", MRCOSIM_MODEL_NAME, name);
-    if (k < 0) return;
-    if ((size_t)k < sizeof text) vsnprintf(text + k, sizeof text - (size_t)k, fmt, args);
-    fmi2_emit(host, name, status, NULL, text);
-}
-
-static void log_host(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *fmt, ...) {
-    va_list args;
-    va_start(args, fmt);
-    vlog_host(host, name, status, fmt, args);
-    va_end(args);
-}
-
-static void glog(Guard *g, fmi2Status status, const char *fmt, ...) {
-    va_list args;
-    va_start(args, fmt);
-    vlog_host(&g->host, g->name, status, fmt, args);
-    va_end(args);
-}
-
-static int wanted(const Guard *g, fmi2Status status, const char *category) {
-    return fmi2_wanted(g->logging_on, g->n_categories, g->categories, status, category);
-}
+#define GUARD(c, fn, mask) FMI2_GUARD(Guard, c, fn, mask)
+#define fail(g, ...) fmi2_core_fail(&(g)->core, __VA_ARGS__)
+#define glog(g, ...) fmi2_core_log(&(g)->core, __VA_ARGS__)
 
 /* The logger the pythonfmu instance calls. pythonfmu 0.7.0 passes finished text (no arguments). */
 static void inner_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Status status, fmi2String category,
@@ -226,38 +197,9 @@ static void inner_logger(fmi2ComponentEnvironment env, fmi2String name, fmi2Stat
     } else if (status == fmi2Fatal && g->refused) {
         return;   /* pythonfmu's "Fatal py exception encountered" for the refusal: the guard reports it */
     }
-    if (wanted(g, status, category && *category ? category : NULL))
-        fmi2_emit(&g->host, g->name, status, category && *category ? category : NULL, message);
+    if (fmi2_core_wanted(&g->core, status, category && *category ? category : NULL))
+        fmi2_emit(&g->core.host, g->core.name, status, category && *category ? category : NULL, message);
 }
-
-/* Log an fmi2Error message for call fn and put the instance in the error state. */
-static fmi2Status fail(Guard *g, const char *fn, const char *fmt, ...) {
-    char text[1536];
-    va_list args;
-    va_start(args, fmt);
-    vsnprintf(text, sizeof text, fmt, args);
-    va_end(args);
-    const char *note = g->state == ST_ERROR ? "" : ERROR_STATE_NOTE;
-    g->state = ST_ERROR;
-    glog(g, fmi2Error, "%s: %s%s", fn, text, note);
-    return fmi2Error;
-}
-
-static fmi2Status refuse_state(Guard *g, const char *fn, int mask) {
-    if (g->state == ST_FATAL) {
-        glog(g, fmi2Fatal, "%s: refused: the instance is in the fatal state after an earlier fmi2Fatal "
-                           "(only fmi2FreeInstance is possible)", fn);
-        return fmi2Fatal;
-    }
-    char allowed[160];
-    return fail(g, fn, "illegal call sequence: not allowed in state %s (allowed in: %s)", fmi2_state_name(g->state),
-                fmi2_allowed_states(mask, allowed, sizeof allowed));
-}
-
-#define GUARD(c, fn, mask)                                             \
-    Guard *g = (Guard *)(c);                                           \
-    if (!g) return fmi2Error;                                          \
-    if (!(g->state & (mask))) return refuse_state(g, fn, (mask))
 
 /* The status of a forwarded call, mapped (file comment); next: the state after success, 0 = unchanged. */
 static fmi2Status after_inner(Guard *g, const char *fn, fmi2Status s, int next) {
@@ -266,19 +208,19 @@ static fmi2Status after_inner(Guard *g, const char *fn, fmi2Status s, int next) 
     switch (s) {
     case fmi2OK:
     case fmi2Warning:
-        if (next) g->state = next;
+        if (next) g->core.state = next;
         return s;
     case fmi2Fatal:
         if (!refused) {
-            g->state = ST_FATAL;
+            g->core.state = ST_FATAL;
             return fmi2Fatal;
         }
         return fail(g, fn, "refused by the model (reason above)");
     case fmi2Discard:
         return fail(g, fn, "step refused by the model (reason above)");
     default:
-        if (g->state != ST_ERROR) glog(g, fmi2Error, "%s: returned fmi2Error%s", fn, ERROR_STATE_NOTE);
-        g->state = ST_ERROR;
+        if (g->core.state != ST_ERROR) glog(g, fmi2Error, "%s: returned fmi2Error%s", fn, ERROR_STATE_NOTE);
+        g->core.state = ST_ERROR;
         return fmi2Error;
     }
 }
@@ -319,7 +261,7 @@ static fmi2Status check_references(Guard *g, const char *fn, const fmi2ValueRefe
             return fail(g, fn, "value reference %u ('%s') is a %s variable, not %s", (unsigned)vr[i], var->name,
                         TYPE_NAMES[var->type], TYPE_NAMES[type]);
         if (setting) {
-            const char *why = set_refusal(var, g->state);
+            const char *why = set_refusal(var, g->core.state);
             if (why) return fail(g, fn, "value reference %u ('%s') %s", (unsigned)vr[i], var->name, why);
             if (type == T_STRING && !((const fmi2String *)values)[i])
                 return fail(g, fn, "a null pointer as the value of '%s'", var->name);
@@ -332,31 +274,7 @@ static fmi2Status check_references(Guard *g, const char *fn, const fmi2ValueRefe
 
 /* ------------------------------------------------------------------ FMI 2.0: common functions */
 
-const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-
-const char *fmi2GetVersion(void) { return fmi2Version; }
-
-fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
-                               const fmi2String categories[]) {
-    GUARD(c, "fmi2SetDebugLogging", ALL_BUT_FATAL);
-    if (nCategories > 0 && !categories) return fail(g, "fmi2SetDebugLogging", "a null pointer for categories[]");
-    char **copy = nCategories ? calloc(nCategories, sizeof *copy) : NULL;
-    if (nCategories && !copy) return fail(g, "fmi2SetDebugLogging", "out of memory");
-    for (size_t i = 0; i < nCategories; i++) {
-        copy[i] = strdup(categories[i] ? categories[i] : "");
-        if (!copy[i]) {
-            while (i--) free(copy[i]);
-            free(copy);
-            return fail(g, "fmi2SetDebugLogging", "out of memory");
-        }
-    }
-    for (size_t i = 0; i < g->n_categories; i++) free(g->categories[i]);
-    free(g->categories);
-    g->categories = copy;
-    g->n_categories = nCategories;
-    g->logging_on = loggingOn == fmi2True;
-    return fmi2OK;
-}
+FMI2_SHARED_FUNCTIONS(Guard)
 
 fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
                               fmi2String fmuResourceLocation, const fmi2CallbackFunctions *functions,
@@ -364,50 +282,51 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     const char *name = instanceName ? instanceName : "";
     if (!functions) return NULL;   /* nowhere to say why */
     if (fmi2_blank(name)) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: instanceName must be a non-empty string");
+        fmi2_log_host(functions, MRCOSIM_MODEL_NAME, name, fmi2Error, "fmi2Instantiate: instanceName must be a non-empty string");
         return NULL;
     }
     if (fmuType != fmi2CoSimulation) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: fmuType %d is not supported: this FMU is for "
+        fmi2_log_host(functions, MRCOSIM_MODEL_NAME, name, fmi2Error, "fmi2Instantiate: fmuType %d is not supported: this FMU is for "
                  "co-simulation only (fmi2CoSimulation = %d)", (int)fmuType, (int)fmi2CoSimulation);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, MRCOSIM_GUID) != 0) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: GUID %s is not this FMU's GUID %s: the "
+        fmi2_log_host(functions, MRCOSIM_MODEL_NAME, name, fmi2Error, "fmi2Instantiate: GUID %s is not this FMU's GUID %s: the "
                  "modelDescription.xml used and this binary are from different builds", fmuGUID ? fmuGUID : "(null)",
                  MRCOSIM_GUID);
         return NULL;
     }
     if (!fmuResourceLocation) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation is a null pointer; the FMU "
+        fmi2_log_host(functions, MRCOSIM_MODEL_NAME, name, fmi2Error, "fmi2Instantiate: fmuResourceLocation is a null pointer; the FMU "
                  "needs its resources/ folder (the Python code)");
         return NULL;
     }
     if (load_error[0] || !inner.Instantiate) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: cannot load the pythonfmu runtime %s: %s (the FMU "
+        fmi2_log_host(functions, MRCOSIM_MODEL_NAME, name, fmi2Error, "fmi2Instantiate: cannot load the pythonfmu runtime %s: %s (the FMU "
                  "needs CPython's %s findable by the dynamic loader, e.g. its folder on LD_LIBRARY_PATH)",
                  MRCOSIM_INNER, load_error[0] ? load_error : "not loaded", MRCOSIM_LIBPYTHON);
         return NULL;
     }
     Guard *g = calloc(1, sizeof *g);
-    if (!g || !(g->name = strdup(name))) {
+    if (!g || !(g->core.name = strdup(name))) {
         free(g);
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: out of memory");
+        fmi2_log_host(functions, MRCOSIM_MODEL_NAME, name, fmi2Error, "fmi2Instantiate: out of memory");
         return NULL;
     }
-    g->host = *functions;
+    g->core.host = *functions;
+    g->core.model_name = MRCOSIM_MODEL_NAME;
     g->to_inner = *functions;
     g->to_inner.logger = inner_logger;
     g->to_inner.componentEnvironment = g;
     if (!g->to_inner.allocateMemory) g->to_inner.allocateMemory = calloc;
     if (!g->to_inner.freeMemory) g->to_inner.freeMemory = free;
-    g->logging_on = loggingOn == fmi2True;
-    g->state = ST_INSTANTIATED;
+    g->core.logging_on = loggingOn == fmi2True;
+    g->core.state = ST_INSTANTIATED;
     /* pythonfmu keeps the pointer to to_inner (it lives as long as g) and always logs: we filter */
     g->inner = inner.Instantiate(instanceName, fmuType, fmuGUID, fmuResourceLocation, &g->to_inner, visible, fmi2True);
     if (!g->inner) {
         glog(g, fmi2Error, "fmi2Instantiate: the pythonfmu runtime could not create the instance (reason above)");
-        free(g->name);
+        free(g->core.name);
         free(g);
         return NULL;
     }
@@ -417,15 +336,14 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 void fmi2FreeInstance(fmi2Component c) {
     Guard *g = (Guard *)c;
     if (!g) return;
-    if (g->state == ST_FATAL)
+    if (g->core.state == ST_FATAL)
         glog(g, fmi2Warning, "fmi2FreeInstance: the pythonfmu instance is left allocated after fmi2Fatal: "
                              "pythonfmu 0.7.0 released its Python objects when the error occurred, and releasing "
                              "them again would crash the process");
     else
         inner.FreeInstance(g->inner);
-    for (size_t i = 0; i < g->n_categories; i++) free(g->categories[i]);
-    free(g->categories);
-    free(g->name);
+    fmi2_core_free_categories(&g->core);
+    free(g->core.name);
     free(g);
 }
 
@@ -528,28 +446,6 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     return fail(g, "fmi2DeSerializeFMUstate", "not supported: canSerializeFMUstate is false");
 }
 
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
-                                        const fmi2ValueReference vKnown_ref[], size_t nKnown,
-                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
-    GUARD(c, "fmi2GetDirectionalDerivative", GETTER_STATES);
-    (void)vUnknown_ref, (void)nUnknown, (void)vKnown_ref, (void)nKnown, (void)dvKnown, (void)dvUnknown;
-    return fail(g, "fmi2GetDirectionalDerivative", "not supported: providesDirectionalDerivative is false");
-}
-
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                       const fmi2Integer order[], const fmi2Real value[]) {
-    GUARD(c, "fmi2SetRealInputDerivatives", ST_INSTANTIATED | ST_INIT | ST_STEP);
-    (void)vr, (void)nvr, (void)order, (void)value;
-    return fail(g, "fmi2SetRealInputDerivatives", "not supported: canInterpolateInputs is false");
-}
-
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                        const fmi2Integer order[], fmi2Real value[]) {
-    GUARD(c, "fmi2GetRealOutputDerivatives", ST_STEP | ST_TERMINATED | ST_ERROR);
-    (void)vr, (void)nvr, (void)order, (void)value;
-    return fail(g, "fmi2GetRealOutputDerivatives", "not supported: maxOutputDerivativeOrder is 0");
-}
-
 /* ------------------------------------------------------------------ co-simulation */
 
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2Real communicationStepSize,
@@ -562,49 +458,9 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
             inner.DoStep(g->inner, currentCommunicationPoint, communicationStepSize, noSetFMUStatePriorToCurrentPoint));
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) {
-    Guard *g = (Guard *)c;
-    if (!g) return fmi2Error;
-    if (g->state == ST_FATAL) return refuse_state(g, "fmi2CancelStep", 0);
-    return fail(g, "fmi2CancelStep", "illegal call sequence: only allowed while an asynchronous fmi2DoStep is "
-                                     "pending, and this FMU steps synchronously (canRunAsynchronuously is false)");
-}
-
-/* fmi2Discard: "the slave is not able to return the required status information" (FMI 2.0 section 4.2.3). */
-static fmi2Status no_status(Guard *g, const char *fn, int kind) {
-    if (wanted(g, fmi2Discard, NULL))
-        log_host(&g->host, g->name, fmi2Discard, "%s: no information for status kind %d: this FMU steps "
-                 "synchronously and never returns fmi2Discard or fmi2Pending from fmi2DoStep", fn, kind);
-    return fmi2Discard;
-}
-
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    GUARD(c, "fmi2GetStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetStatus", (int)s);
-}
-
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     GUARD(c, "fmi2GetRealStatus", STATUS_STATES);
     if (!value) return fail(g, "fmi2GetRealStatus", "a null pointer for value");
-    if (s != fmi2LastSuccessfulTime) return no_status(g, "fmi2GetRealStatus", (int)s);
+    if (s != fmi2LastSuccessfulTime) return fmi2_core_no_status(&g->core, "fmi2GetRealStatus", (int)s);
     FORWARD("fmi2GetRealStatus", 0, inner.GetRealStatus(g->inner, s, value));
-}
-
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    GUARD(c, "fmi2GetIntegerStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetIntegerStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetIntegerStatus", (int)s);
-}
-
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    GUARD(c, "fmi2GetBooleanStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetBooleanStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetBooleanStatus", (int)s);
-}
-
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    GUARD(c, "fmi2GetStringStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetStringStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetStringStatus", (int)s);
 }

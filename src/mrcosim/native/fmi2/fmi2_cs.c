@@ -47,14 +47,10 @@ static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"}
 /* ------------------------------------------------------------------ the instance */
 
 typedef struct {
+    fmi2_core core;                 /* names, the host's callbacks, state, debug logging (fmi2_common.h) */
     mc_instance m;                  /* what the model sees; m.layer points back here */
-    fmi2CallbackFunctions host;     /* the host's callbacks, copied */
-    int state;
     int set_up;                     /* model_setup succeeded and model_free has not run since */
     int outputs_stale;              /* an input was set since the outputs were computed */
-    int logging_on;
-    size_t n_categories;
-    char **categories;
     double last_successful_time;
 } Instance;
 
@@ -81,11 +77,11 @@ static char *host_strdup(const fmi2CallbackFunctions *host, const char *text) {
 }
 
 void *mc_alloc(const mc_instance *inst, size_t nmemb, size_t size) {
-    return host_alloc(&((const Instance *)inst->layer)->host, nmemb, size);
+    return host_alloc(&((const Instance *)inst->layer)->core.host, nmemb, size);
 }
 
 void mc_free(const mc_instance *inst, void *pointer) {
-    if (pointer) ((const Instance *)inst->layer)->host.freeMemory(pointer);
+    if (pointer) ((const Instance *)inst->layer)->core.host.freeMemory(pointer);
 }
 
 int mc_fail(mc_instance *inst, const char *format, ...) {
@@ -98,73 +94,18 @@ int mc_fail(mc_instance *inst, const char *format, ...) {
 
 /* ------------------------------------------------------------------ logging */
 
-/* "<Model> '<instance>': <message>" to a host logger. */
-static void vlog_host(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *fmt,
-                      va_list args) {
-    char text[2048];
-    int k = snprintf(text, sizeof text, "%s '%s': ", MODEL_NAME, name);
-    if (k < 0) return;
-    if ((size_t)k < sizeof text) vsnprintf(text + k, sizeof text - (size_t)k, fmt, args);
-    fmi2_emit(host, name, status, NULL, text);
-}
-
-static void log_host(const fmi2CallbackFunctions *host, const char *name, fmi2Status status, const char *fmt, ...) {
-    va_list args;
-    va_start(args, fmt);
-    vlog_host(host, name, status, fmt, args);
-    va_end(args);
-}
-
-static int wanted(const Instance *g, fmi2Status status) {
-    return fmi2_wanted(g->logging_on, g->n_categories, g->categories, status, NULL);
-}
-
-static void glog(const Instance *g, fmi2Status status, const char *fmt, ...) {
-    if (!wanted(g, status)) return;
-    va_list args;
-    va_start(args, fmt);
-    vlog_host(&g->host, g->m.instance_name, status, fmt, args);
-    va_end(args);
-}
-
 void mc_log(const mc_instance *inst, mc_log_level level, const char *format, ...) {
     const Instance *g = inst->layer;
     fmi2Status status = level == MC_LOG_ERROR ? fmi2Error : level == MC_LOG_WARNING ? fmi2Warning : fmi2OK;
-    if (!wanted(g, status)) return;
     va_list args;
     va_start(args, format);
-    vlog_host(&g->host, inst->instance_name, status, format, args);
+    fmi2_core_vlog(&g->core, status, format, args);
     va_end(args);
 }
 
-/* Log an fmi2Error message for call fn and put the instance in the error state. */
-static fmi2Status fail(Instance *g, const char *fn, const char *fmt, ...) {
-    char text[1536];
-    va_list args;
-    va_start(args, fmt);
-    vsnprintf(text, sizeof text, fmt, args);
-    va_end(args);
-    const char *note = g->state == ST_ERROR ? "" : ERROR_STATE_NOTE;
-    g->state = ST_ERROR;
-    glog(g, fmi2Error, "%s: %s%s", fn, text, note);
-    return fmi2Error;
-}
-
-static fmi2Status refuse_state(Instance *g, const char *fn, int mask) {
-    if (g->state == ST_FATAL) {
-        glog(g, fmi2Fatal, "%s: refused: the instance is in the fatal state after an earlier fmi2Fatal "
-                           "(only fmi2FreeInstance is possible)", fn);
-        return fmi2Fatal;
-    }
-    char allowed[160];
-    return fail(g, fn, "illegal call sequence: not allowed in state %s (allowed in: %s)", fmi2_state_name(g->state),
-                fmi2_allowed_states(mask, allowed, sizeof allowed));
-}
-
-#define GUARD(c, fn, mask)                                             \
-    Instance *g = (Instance *)(c);                                     \
-    if (!g) return fmi2Error;                                          \
-    if (!(g->state & (mask))) return refuse_state(g, fn, (mask))
+#define GUARD(c, fn, mask) FMI2_GUARD(Instance, c, fn, mask)
+#define fail(g, ...) fmi2_core_fail(&(g)->core, __VA_ARGS__)
+#define glog(g, ...) fmi2_core_log(&(g)->core, __VA_ARGS__)
 
 /* ------------------------------------------------------------------ values */
 
@@ -176,7 +117,7 @@ static void reset_values(Instance *g) {
         value->integer = var->start_integer;
         if (var->type == MC_STRING) {
             mc_free(&g->m, value->string);
-            value->string = host_strdup(&g->host, var->start_string ? var->start_string : "");
+            value->string = host_strdup(&g->core.host, var->start_string ? var->start_string : "");
         }
     }
 }
@@ -247,7 +188,7 @@ static fmi2Status check_references(Instance *g, const char *fn, const fmi2ValueR
             return fail(g, fn, "value reference %u ('%s') is a %s variable, not %s", (unsigned)vr[i], var->name,
                         TYPE_NAMES[var->type], TYPE_NAMES[type]);
         if (setting) {
-            const char *why = set_refusal(var, g->state);
+            const char *why = set_refusal(var, g->core.state);
             if (why) return fail(g, fn, "value reference %u ('%s') %s", (unsigned)vr[i], var->name, why);
             if (type == MC_STRING && !((const fmi2String *)values)[i])
                 return fail(g, fn, "a null pointer as the value of '%s'", var->name);
@@ -260,38 +201,13 @@ static fmi2Status check_references(Instance *g, const char *fn, const fmi2ValueR
 
 /* ------------------------------------------------------------------ common functions */
 
-const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
-
-const char *fmi2GetVersion(void) { return fmi2Version; }
-
-fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
-                               const fmi2String categories[]) {
-    GUARD(c, "fmi2SetDebugLogging", ALL_BUT_FATAL);
-    if (nCategories > 0 && !categories) return fail(g, "fmi2SetDebugLogging", "a null pointer for categories[]");
-    char **copy = nCategories ? host_alloc(&g->host, nCategories, sizeof *copy) : NULL;
-    if (nCategories && !copy) return fail(g, "fmi2SetDebugLogging", "out of memory");
-    for (size_t i = 0; i < nCategories; i++) {
-        copy[i] = host_strdup(&g->host, categories[i] ? categories[i] : "");
-        if (!copy[i]) {
-            while (i--) g->host.freeMemory(copy[i]);
-            g->host.freeMemory(copy);
-            return fail(g, "fmi2SetDebugLogging", "out of memory");
-        }
-    }
-    for (size_t i = 0; i < g->n_categories; i++) g->host.freeMemory(g->categories[i]);
-    if (g->categories) g->host.freeMemory(g->categories);
-    g->categories = copy;
-    g->n_categories = nCategories;
-    g->logging_on = loggingOn == fmi2True;
-    return fmi2OK;
-}
+FMI2_SHARED_FUNCTIONS(Instance)
 
 static void free_instance(Instance *g) {
-    const fmi2CallbackFunctions host = g->host;
-    for (size_t i = 0; i < g->n_categories; i++) host.freeMemory(g->categories[i]);
-    if (g->categories) host.freeMemory(g->categories);
+    const fmi2CallbackFunctions host = g->core.host;
+    fmi2_core_free_categories(&g->core);
     free_strings(&host, g->m.values);
-    if (g->m.instance_name) host.freeMemory((void *)g->m.instance_name);
+    if (g->core.name) host.freeMemory(g->core.name);
     if (g->m.resource_location) host.freeMemory((void *)g->m.resource_location);
     host.freeMemory(g);
 }
@@ -303,43 +219,45 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     const char *name = instanceName ? instanceName : "";
     if (!functions) return NULL;   /* nowhere to say why */
     if (!functions->allocateMemory || !functions->freeMemory) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: the callbacks allocateMemory and freeMemory are "
+        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: the callbacks allocateMemory and freeMemory are "
                  "required (FMI 2.0 section 2.1.5); got a null pointer");
         return NULL;
     }
     if (fmi2_blank(name)) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: instanceName must be a non-empty string");
+        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: instanceName must be a non-empty string");
         return NULL;
     }
     if (fmuType != fmi2CoSimulation) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: fmuType %d is not supported: this FMU is for "
+        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: fmuType %d is not supported: this FMU is for "
                  "co-simulation only (fmi2CoSimulation = %d)", (int)fmuType, (int)fmi2CoSimulation);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: GUID %s is not this FMU's GUID %s: the "
+        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: GUID %s is not this FMU's GUID %s: the "
                  "modelDescription.xml used and this binary are from different builds", fmuGUID ? fmuGUID : "(null)",
                  MODEL_GUID);
         return NULL;
     }
     Instance *g = host_alloc(functions, 1, sizeof *g);
     if (!g) {
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: out of memory");
+        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: out of memory");
         return NULL;
     }
     memset(g, 0, sizeof *g);
-    g->host = *functions;
+    g->core.host = *functions;
+    g->core.model_name = MODEL_NAME;
+    g->core.name = host_strdup(functions, name);
     g->m.layer = g;
-    g->m.instance_name = host_strdup(functions, name);
+    g->m.instance_name = g->core.name;
     g->m.resource_location = fmuResourceLocation ? host_strdup(functions, fmuResourceLocation) : NULL;
     reset_values(g);
     if (!g->m.instance_name || (fmuResourceLocation && !g->m.resource_location) || !strings_allocated(g)) {
         free_instance(g);
-        log_host(functions, name, fmi2Error, "fmi2Instantiate: out of memory");
+        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: out of memory");
         return NULL;
     }
-    g->logging_on = loggingOn == fmi2True;
-    g->state = ST_INSTANTIATED;
+    g->core.logging_on = loggingOn == fmi2True;
+    g->core.state = ST_INSTANTIATED;
     g->outputs_stale = 1;
     return g;
 }
@@ -364,7 +282,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     GUARD(c, "fmi2EnterInitializationMode", ST_INSTANTIATED);
-    g->state = ST_INIT;
+    g->core.state = ST_INIT;
     return fmi2OK;
 }
 
@@ -379,13 +297,13 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     g->set_up = 1;
     if (refresh_outputs(g) != MC_OK)
         return fail(g, "fmi2ExitInitializationMode", "outputs at t = %.9g s: %s", g->m.time, g->m.message);
-    g->state = ST_STEP;
+    g->core.state = ST_STEP;
     return fmi2OK;
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
     GUARD(c, "fmi2Terminate", ST_STEP);
-    g->state = ST_TERMINATED;
+    g->core.state = ST_TERMINATED;
     return fmi2OK;
 }
 
@@ -394,21 +312,21 @@ fmi2Status fmi2Reset(fmi2Component c) {
     release_model(g);
     reset_values(g);
     if (!strings_allocated(g)) {
-        g->state = ST_FATAL;
+        g->core.state = ST_FATAL;
         glog(g, fmi2Fatal, "fmi2Reset: out of memory");
         return fmi2Fatal;
     }
     g->m.time = 0.0;
     g->last_successful_time = 0.0;
     g->outputs_stale = 1;
-    g->state = ST_INSTANTIATED;
+    g->core.state = ST_INSTANTIATED;
     return fmi2OK;
 }
 
 /* ------------------------------------------------------------------ getters and setters */
 
 static fmi2Status before_get(Instance *g, const char *fn) {
-    if (g->outputs_stale && g->set_up && g->state == ST_STEP && refresh_outputs(g) != MC_OK)
+    if (g->outputs_stale && g->set_up && g->core.state == ST_STEP && refresh_outputs(g) != MC_OK)
         return fail(g, fn, "outputs at t = %.9g s: %s", g->m.time, g->m.message);
     return fmi2OK;
 }
@@ -482,7 +400,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     GUARD(c, "fmi2SetString", SETTER_STATES);
     if (check_references(g, "fmi2SetString", vr, nvr, value, MC_STRING, 1) != fmi2OK) return fmi2Error;
     for (size_t i = 0; i < nvr; i++) {
-        char *copy = host_strdup(&g->host, value[i]);
+        char *copy = host_strdup(&g->core.host, value[i]);
         if (!copy) return fail(g, "fmi2SetString", "out of memory");
         mc_free(&g->m, g->m.values[vr[i]].string);
         g->m.values[vr[i]].string = copy;
@@ -502,8 +420,8 @@ static void snapshot_clear(const fmi2CallbackFunctions *host, Snapshot *s) {
 
 /* Copy the instance into s (s cleared first). */
 static fmi2Status snapshot_take(Instance *g, Snapshot *s, const char *fn) {
-    snapshot_clear(&g->host, s);
-    s->state = g->state;
+    snapshot_clear(&g->core.host, s);
+    s->state = g->core.state;
     s->set_up = g->set_up;
     s->outputs_stale = g->outputs_stale;
     s->time = g->m.time;
@@ -512,13 +430,13 @@ static fmi2Status snapshot_take(Instance *g, Snapshot *s, const char *fn) {
         s->values[vr] = g->m.values[vr];
         s->values[vr].string = NULL;
         if (MODEL_VARIABLES[vr].type == MC_STRING) {
-            s->values[vr].string = host_strdup(&g->host, mc_string(&g->m, vr));
+            s->values[vr].string = host_strdup(&g->core.host, mc_string(&g->m, vr));
             if (!s->values[vr].string) return fail(g, fn, "out of memory");
         }
     }
     if (g->set_up) {
         s->model_size = model_state_size(&g->m);
-        s->model_bytes = host_alloc(&g->host, s->model_size, 1);
+        s->model_bytes = host_alloc(&g->core.host, s->model_size, 1);
         if (!s->model_bytes) return fail(g, fn, "out of memory");
         if (s->model_size) model_state_save(&g->m, s->model_bytes);
     }
@@ -544,7 +462,7 @@ static fmi2Status snapshot_restore(Instance *g, const Snapshot *s, const char *f
     for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
         char *copy = NULL;
         if (MODEL_VARIABLES[vr].type == MC_STRING) {
-            copy = host_strdup(&g->host, s->values[vr].string ? s->values[vr].string : "");
+            copy = host_strdup(&g->core.host, s->values[vr].string ? s->values[vr].string : "");
             if (!copy) return fail(g, fn, "out of memory");
             mc_free(&g->m, g->m.values[vr].string);
         }
@@ -566,7 +484,7 @@ static fmi2Status snapshot_restore(Instance *g, const Snapshot *s, const char *f
         release_model(g);
         return fail(g, fn, "the model refused the state: %s", g->m.message);
     }
-    g->state = s->state;
+    g->core.state = s->state;
     return fmi2OK;
 }
 
@@ -575,15 +493,15 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     if (!FMUstate) return fail(g, "fmi2GetFMUstate", "a null pointer for FMUstate");
     Snapshot *s = *FMUstate;
     if (!s) {
-        s = host_alloc(&g->host, 1, sizeof *s);
+        s = host_alloc(&g->core.host, 1, sizeof *s);
         if (!s) return fail(g, "fmi2GetFMUstate", "out of memory");
         memset(s, 0, sizeof *s);
     }
-    int state = g->state;
+    int state = g->core.state;
     fmi2Status status = snapshot_take(g, s, "fmi2GetFMUstate");
     if (status != fmi2OK) {
-        snapshot_clear(&g->host, s);
-        if (!*FMUstate) g->host.freeMemory(s);
+        snapshot_clear(&g->core.host, s);
+        if (!*FMUstate) g->core.host.freeMemory(s);
         return status;
     }
     s->state = state;
@@ -600,8 +518,8 @@ fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     GUARD(c, "fmi2FreeFMUstate", ALL_BUT_FATAL);
     if (!FMUstate || !*FMUstate) return fmi2OK;
-    snapshot_clear(&g->host, (Snapshot *)*FMUstate);
-    g->host.freeMemory(*FMUstate);
+    snapshot_clear(&g->core.host, (Snapshot *)*FMUstate);
+    g->core.host.freeMemory(*FMUstate);
     *FMUstate = NULL;
     return fmi2OK;
 }
@@ -717,7 +635,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
         return fail(g, fn, "the serialized state is of GUID %s, not this FMU's %s", guid, MODEL_GUID);
     if (total != size)
         return fail(g, fn, "the serialized state says %llu bytes, got %zu", (unsigned long long)total, size);
-    Snapshot *s = host_alloc(&g->host, 1, sizeof *s);
+    Snapshot *s = host_alloc(&g->core.host, 1, sizeof *s);
     if (!s) return fail(g, fn, "out of memory");
     memset(s, 0, sizeof *s);
     int32_t flags[3];
@@ -730,7 +648,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
             uint32_t n;
             ok = take(&r, &n, 4) && n <= r.left;
             if (!ok) break;
-            v->string = host_alloc(&g->host, (size_t)n + 1, 1);
+            v->string = host_alloc(&g->core.host, (size_t)n + 1, 1);
             ok = v->string && take(&r, v->string, n);
             if (ok) v->string[n] = '\0';
             break;
@@ -744,47 +662,23 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     ok = ok && (flags[0] & states) && !(flags[0] & (flags[0] - 1)) && (flags[1] == 0 || flags[1] == 1);
     if (ok && model_size) {
         s->model_size = (size_t)model_size;
-        s->model_bytes = host_alloc(&g->host, s->model_size, 1);
+        s->model_bytes = host_alloc(&g->core.host, s->model_size, 1);
         ok = s->model_bytes && take(&r, s->model_bytes, s->model_size);
     }
     if (!ok) {
-        snapshot_clear(&g->host, s);
-        g->host.freeMemory(s);
+        snapshot_clear(&g->core.host, s);
+        g->core.host.freeMemory(s);
         return fail(g, fn, "the serialized state is malformed (sizes or flags do not match its header)");
     }
     s->state = flags[0];
     s->set_up = flags[1];
     s->outputs_stale = flags[2] != 0;
     if (*FMUstate) {
-        snapshot_clear(&g->host, (Snapshot *)*FMUstate);
-        g->host.freeMemory(*FMUstate);
+        snapshot_clear(&g->core.host, (Snapshot *)*FMUstate);
+        g->core.host.freeMemory(*FMUstate);
     }
     *FMUstate = s;
     return fmi2OK;
-}
-
-/* ------------------------------------------------------------------ not supported (modelDescription.xml) */
-
-fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[], size_t nUnknown,
-                                        const fmi2ValueReference vKnown_ref[], size_t nKnown,
-                                        const fmi2Real dvKnown[], fmi2Real dvUnknown[]) {
-    GUARD(c, "fmi2GetDirectionalDerivative", GETTER_STATES);
-    (void)vUnknown_ref, (void)nUnknown, (void)vKnown_ref, (void)nKnown, (void)dvKnown, (void)dvUnknown;
-    return fail(g, "fmi2GetDirectionalDerivative", "not supported: providesDirectionalDerivative is false");
-}
-
-fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                       const fmi2Integer order[], const fmi2Real value[]) {
-    GUARD(c, "fmi2SetRealInputDerivatives", ST_INSTANTIATED | ST_INIT | ST_STEP);
-    (void)vr, (void)nvr, (void)order, (void)value;
-    return fail(g, "fmi2SetRealInputDerivatives", "not supported: canInterpolateInputs is false");
-}
-
-fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
-                                        const fmi2Integer order[], fmi2Real value[]) {
-    GUARD(c, "fmi2GetRealOutputDerivatives", ST_STEP | ST_TERMINATED | ST_ERROR);
-    (void)vr, (void)nvr, (void)order, (void)value;
-    return fail(g, "fmi2GetRealOutputDerivatives", "not supported: maxOutputDerivativeOrder is 0");
 }
 
 /* ------------------------------------------------------------------ co-simulation */
@@ -827,49 +721,10 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint, fmi2R
     return fmi2OK;
 }
 
-fmi2Status fmi2CancelStep(fmi2Component c) {
-    Instance *g = (Instance *)c;
-    if (!g) return fmi2Error;
-    if (g->state == ST_FATAL) return refuse_state(g, "fmi2CancelStep", 0);
-    return fail(g, "fmi2CancelStep", "illegal call sequence: only allowed while an asynchronous fmi2DoStep is "
-                                     "pending, and this FMU steps synchronously (canRunAsynchronuously is false)");
-}
-
-/* fmi2Discard: "the slave is not able to return the required status information" (FMI 2.0 section 4.2.3). */
-static fmi2Status no_status(Instance *g, const char *fn, int kind) {
-    glog(g, fmi2Discard, "%s: no information for status kind %d: this FMU steps synchronously and never "
-                         "returns fmi2Discard or fmi2Pending from fmi2DoStep", fn, kind);
-    return fmi2Discard;
-}
-
-fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value) {
-    GUARD(c, "fmi2GetStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetStatus", (int)s);
-}
-
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
     GUARD(c, "fmi2GetRealStatus", STATUS_STATES);
     if (!value) return fail(g, "fmi2GetRealStatus", "a null pointer for value");
-    if (s != fmi2LastSuccessfulTime) return no_status(g, "fmi2GetRealStatus", (int)s);
+    if (s != fmi2LastSuccessfulTime) return fmi2_core_no_status(&g->core, "fmi2GetRealStatus", (int)s);
     *value = g->last_successful_time;
     return fmi2OK;
-}
-
-fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
-    GUARD(c, "fmi2GetIntegerStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetIntegerStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetIntegerStatus", (int)s);
-}
-
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    GUARD(c, "fmi2GetBooleanStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetBooleanStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetBooleanStatus", (int)s);
-}
-
-fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
-    GUARD(c, "fmi2GetStringStatus", STATUS_STATES);
-    if (!value) return fail(g, "fmi2GetStringStatus", "a null pointer for value");
-    return no_status(g, "fmi2GetStringStatus", (int)s);
 }
