@@ -66,7 +66,7 @@ SCENARIO_EDITS = {   # scenario -> component -> parameters added so that short r
 
 def build_fmus(out: Path) -> Path:
     """The FMUs the golden results pin: the Python flavour, built from the current sources."""
-    build_all(out)
+    build_all(out, kind="python")
     return out
 
 
