@@ -157,7 +157,7 @@ def register(sub) -> None:
     p.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a scenario key, e.g. components.Road.parameters.seed=3 or "
                         "cases.fuzzy.components.Controller.parameters.i_max=0.25")
-    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
+    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus/native, built when missing)")
     p.add_argument("--print-plan", action="store_true",
                    help="print the FMI calls of each macro step (order, value references) and exit")
     from ..sweep.cli import add_jobs_argument
@@ -176,7 +176,7 @@ def register(sub) -> None:
                         "scenario's Controller step multiple times the step")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scenario key (as for run)")
     p.add_argument("--out", help="folder for converge.json (default out/<scenario name>)")
-    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
+    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus/native, built when missing)")
     p.set_defaults(func=cmd_converge)
     p = sub.add_parser("ssd", help="write a SystemStructure.ssd wired by port name")
     p.add_argument("components", nargs="*", default=["Road", "Vehicle", "Damper", "Controller"],

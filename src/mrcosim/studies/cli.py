@@ -127,7 +127,7 @@ def register(sub) -> None:
     p.add_argument("--frequency", type=float, help="sine frequency, Hz (scenario: 2)")
     p.add_argument("--step", type=float, help="communication step = sample interval, s (scenario: 0.001)")
     p.add_argument("--scenario", help="rig scenario TOML (default scenarios/damper-rig.toml)")
-    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
+    p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus/native, built when missing)")
     p.set_defaults(func=cmd_rig)
 
     p = sub.add_parser("identify", help="fit the tanh damper model to sine-test data by differential evolution")
