@@ -57,9 +57,20 @@ def test_the_road_physics_refuses_integers_outside_32_bits(key):
 # ------------------------------------------------------------------ run size
 
 def test_a_run_of_too_many_steps_is_refused_at_load():
-    with pytest.raises(ScenarioError, match=rf"experiment.stop_time': 1000000000.0 s .* more than the bound of "
+    with pytest.raises(ScenarioError, match=rf"experiment.stop_time': 1000000000.0 s at a step of 0.001 s is 1e\+12 macro steps, more than the bound of "
                                             rf"{MAX_STEPS_PER_RUN} per run"):
         load_scenario(PASSIVE, ["experiment.stop_time=1e9"])
+
+
+@pytest.mark.parametrize("step", [5e-324, 1e-300])
+def test_a_step_too_small_to_count_is_refused_as_too_many_steps(step):
+    with pytest.raises(ScenarioError, match=r"experiment.stop_time': .* macro steps, more than the bound"):
+        load_scenario(PASSIVE, [f"experiment.step={step!r}"])
+
+
+def test_an_output_interval_too_large_to_divide_is_refused():
+    with pytest.raises(ScenarioError, match="experiment.output_interval': 1e\\+308 s is not a whole multiple"):
+        load_scenario(PASSIVE, ["experiment.output_interval=1e308"])
 
 
 def test_a_run_that_would_record_too_much_is_refused_at_load():

@@ -164,7 +164,10 @@ class SpecSlave(Fmi2Slave, metaclass=_OneClassPerModule):
     def _getter(self, name):
         def get():
             if self._outputs_stale and self._initialized:
-                self._refresh_outputs()
+                try:
+                    self._refresh_outputs()
+                except (ValueError, ArithmeticError) as exc:   # an answer (fmi2Error), not a fatal exception
+                    raise self._refusal(f"outputs at t = {self._time:.9g} s cannot be computed: {exc}") from None
             return self.values[name]
         return get
 
@@ -288,7 +291,7 @@ class SpecSlave(Fmi2Slave, metaclass=_OneClassPerModule):
             self.setup(params)
             self._initialized = self._started = True
             self._refresh_outputs()
-        except ValueError as exc:
+        except (ValueError, ArithmeticError) as exc:
             self._initialized = False
             # pythonfmu: fmi2Fatal; the guard in front of it: fmi2Error (an FmuRefusal). The log names it.
             raise self._refusal(f"invalid parameter: {exc}") from None
@@ -305,10 +308,10 @@ class SpecSlave(Fmi2Slave, metaclass=_OneClassPerModule):
                               f"finite, the step size > 0; step refused")
         try:
             self.advance(current_time, step_size, inputs)
+            self._time = current_time + step_size
+            self._refresh_outputs()   # may fail too (a road queried beyond its grid)
         except (ValueError, ArithmeticError) as exc:
             return self._fail(f"step from t = {current_time:.9g} s failed: {exc}")
-        self._time = current_time + step_size
-        self._refresh_outputs()
         for name in self._output_names:
             value = self.values[name]
             if not math.isfinite(value):

@@ -161,7 +161,10 @@ def _number(origin, key, value, *, positive=False, nonnegative=False, unit="s") 
 
 
 def _multiple(a: float, b: float) -> bool:
-    n = round(a / b)
+    ratio = a / b
+    if not math.isfinite(ratio):   # b = 5e-324: no whole multiple a run could take
+        return False
+    n = round(ratio)
     return n >= 1 and abs(n * b - a) <= 1e-9 * max(a, b)
 
 
@@ -294,6 +297,10 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
             raise _err(origin, f"experiment.{key}", "missing (s)")
     stop = _number(origin, "experiment.stop_time", exp["stop_time"], positive=True)
     step = _number(origin, "experiment.step", exp["step"], positive=True)
+    if not stop / step <= MAX_STEPS_PER_RUN + 0.5:   # before the multiple check: 1e9 s, or a step of 5e-324 s
+        raise _err(origin, "experiment.stop_time",
+                   f"{stop!r} s at a step of {step!r} s is {stop / step:.6g} macro steps, more than the bound of "
+                   f"{MAX_STEPS_PER_RUN} per run (mrcosim.master.scenario.MAX_STEPS_PER_RUN)")
     if not _multiple(stop, step):
         raise _err(origin, "experiment.stop_time", f"{stop!r} s is not a whole multiple of the step {step!r} s")
     interval = _number(origin, "experiment.output_interval", exp.get("output_interval", step), positive=True)
@@ -361,12 +368,8 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
 
 
 def _check_run_size(origin: str, exp: Experiment) -> None:
-    """The number of macro steps is bounded, and every step multiple ends exactly at the stop time."""
-    n = exp.n_steps
-    if n > MAX_STEPS_PER_RUN:
-        raise _err(origin, "experiment.stop_time",
-                   f"{exp.stop_time!r} s at a step of {exp.step!r} s is {n} macro steps, more than the bound "
-                   f"of {MAX_STEPS_PER_RUN} per run (mrcosim.master.scenario.MAX_STEPS_PER_RUN)")
+    """Every step multiple ends exactly at the stop time."""
+    n = exp.n_steps   # at most MAX_STEPS_PER_RUN (checked with the step)
     for comp, m in exp.step_multiples.items():
         if n % m:
             raise _err(origin, f"experiment.step_multiples.{comp}",

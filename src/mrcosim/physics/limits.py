@@ -22,8 +22,10 @@ def substeps(h: float, max_internal_step: float, what: str = "doStep") -> int:
     import math
     if not (math.isfinite(h) and h > 0.0):
         raise ValueError(f"{what}: step size must be a finite number > 0 s, got {h!r}")
-    n = max(1, math.ceil(h / max_internal_step - 1e-9))
-    if n > MAX_SUBSTEPS_PER_STEP:
-        raise ValueError(f"{what}: a step of {h!r} s needs {n} internal sub-steps of at most {max_internal_step!r} s, "
-                         f"more than MAX_SUBSTEPS_PER_STEP = {MAX_SUBSTEPS_PER_STEP}: use a smaller communication step")
-    return n
+    ratio = h / max_internal_step
+    if not ratio - 1e-9 <= MAX_SUBSTEPS_PER_STEP:   # also an infinite or NaN ratio
+        needed = math.ceil(ratio - 1e-9) if math.isfinite(ratio) else ratio
+        raise ValueError(f"{what}: a step of {h!r} s needs {needed} internal sub-steps of at most "
+                         f"{max_internal_step!r} s, more than MAX_SUBSTEPS_PER_STEP = {MAX_SUBSTEPS_PER_STEP}: "
+                         f"use a smaller communication step")
+    return max(1, math.ceil(ratio - 1e-9))
