@@ -228,3 +228,15 @@ def test_identify_reports_the_unit_warnings_and_keeps_them(tmp_path):
     except IdentificationFailed:
         pass   # three generations need not converge: the warning came first either way
     assert lines and lines[0].startswith("warning: test.csv: column 'force'")
+
+
+@pytest.mark.parametrize("t,h", [(0.0, 1e300), (1e300, 1e-3)])
+def test_a_road_stepped_far_beyond_its_grid_answers_fmi2error_not_fatal(unzipped, t, h):  # noqa: F811
+    """Found by test_property.py: the outputs after the step were computed outside its error handling."""
+    inst = Instance(unzipped, "Road")
+    try:
+        inst.start()
+        assert inst.status(inst.fmu.doStep, t, h) == ERROR
+        assert any("grid points" in m for m in inst.messages(ERROR)), inst.messages()
+    finally:
+        inst.fmu.freeInstance()
