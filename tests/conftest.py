@@ -47,6 +47,13 @@ def extracted_fmu_folders(root: Path) -> list[str]:
     return sorted(p.name for p in Path(root).iterdir() if p.is_dir() and (p / "modelDescription.xml").is_file())
 
 
+def _model_name(folder: Path) -> str:
+    import re
+    head = (folder / "modelDescription.xml").read_text(encoding="utf-8", errors="replace")[:2000]
+    match = re.search(r'modelName="([^"]*)"', head)
+    return match.group(1) if match else "?"
+
+
 @pytest.fixture(scope="session", autouse=True)
 def no_extracted_fmus_left_behind():
     """The suite leaves no extracted FMU in the temp dir (issue 11: one make test left 588 folders, 599 MB).
@@ -61,7 +68,8 @@ def no_extracted_fmus_left_behind():
     try:
         yield private
         left = extracted_fmu_folders(private)
-        assert not left, f"{len(left)} extracted FMU folder(s) left in the temp dir: {left[:10]}"
+        models = sorted({_model_name(private / name) for name in left})
+        assert not left, f"{len(left)} extracted FMU folder(s) left in the temp dir: {left[:10]} (models {models})"
     finally:
         tempfile.tempdir = saved_dir
         if saved_env is None:

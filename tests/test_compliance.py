@@ -285,8 +285,9 @@ def test_a_bad_value_reference_costs_the_slave_no_reference(fmu_dir, tmp_path, b
     # still steps, terminates and is freed. With pythonfmu's own KeyError both counts dropped by one.
     script = tmp_path / "release.py"
     script.write_text(_RELEASE_SCRIPT, encoding="utf-8")
+    import os
     done = subprocess.run([sys.executable, str(script), str(fmu_dir / "Road.fmu"), binary], capture_output=True,
-                          text=True, timeout=120)
+                          text=True, timeout=120, env=dict(os.environ, TMPDIR=str(tmp_path)))   # its extract()
     assert done.returncode == 0, done.stderr[-2000:]
     status, step, cls_before, slave_before, cls_after, slave_after = map(int, done.stdout.splitlines()[-1].split())
     assert (status, step) == RELEASE_CASES[binary]

@@ -180,8 +180,10 @@ def _fmpy_parameter_set(path, keep_strings: bool) -> ParameterSet:
     return pset
 
 
-def test_fmpy_ssp_cannot_set_the_string_parameters(archives):
+def test_fmpy_ssp_cannot_set_the_string_parameters(archives, tmp_path, monkeypatch):
     from fmpy.ssp.simulation import simulate_ssp
+    import tempfile
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))   # fmpy leaves the FMU it extracted when it raises
     with pytest.raises(Exception, match="Unsupported type: String"):
         simulate_ssp(str(archives["inline"]), stop_time=0.002, step_size=1e-3,
                      parameter_set=_fmpy_parameter_set(archives["inline"], keep_strings=True))

@@ -289,7 +289,15 @@ fmu.terminate(); fmu.freeInstance()
 module = open(directory + "/resources/slavemodule.txt").read().strip()
 cls = getattr(sys.modules[module], "Road")
 gc.collect()
+# pythonfmu's class lookup keeps one reference to the class per fmi2Instantiate (a list of its MRO it
+# never releases; mrcosim.fmi_slave): measured on a good instance, it is the allowance per instance
+start = sys.getrefcount(cls)
+fmu = instance(9)
+run(fmu)
+fmu.terminate(); fmu.freeInstance()
+gc.collect()
 before = sys.getrefcount(cls)
+per_instance = before - start
 for k in range(1, 4):
     fmu = instance(k)
     fmu.setString([vr["roughness_class"]], ["Z"])
@@ -307,7 +315,7 @@ for k in range(1, 4):
         fmu.terminate()
     fmu.freeInstance()
     gc.collect()
-print(before, sys.getrefcount(cls))
+print(before + 3 * per_instance, sys.getrefcount(cls))
 """
 
 

@@ -407,9 +407,10 @@ def test_multi_rate_run_differs_from_the_base_rate_run(fuzzy_rates):
 # A stiff linear damper with the Vehicle's RK4 forced to one sub-step per 1 ms
 # step: h*c/mu = 1e-3*2e5/50.7 ~ 4 is outside RK4's stability region (2.8), so
 # the car diverges and the Vehicle refuses the step once a state is infinite
-# (about t = 0.33 s).
+# (about t = 0.33 s). The master's plausibility check would stop it first (at 4 ms, body acceleration
+# beyond 10 g: tests/test_plausibility.py), so it is off here: these tests are about the FMU's refusal.
 DIVERGE = ['components.Damper.parameters."linear.c"=2e5', "components.Vehicle.parameters.max_internal_step=1.0",
-           "experiment.stop_time=1.0", "experiment.warmup=0.0"]
+           "experiment.stop_time=1.0", "experiment.warmup=0.0", "experiment.check_plausibility=false"]
 
 
 @pytest.fixture(scope="module")

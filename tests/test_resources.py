@@ -13,6 +13,7 @@
 from __future__ import annotations
 
 import gc
+import inspect
 import subprocess
 import sys
 import tempfile
@@ -107,19 +108,9 @@ def test_instantiate_free_cycles_leave_no_slave_class_behind(fmu_dir, tmp_path, 
 _EXIT_SCRIPT = """
 import sys
 from fmpy import extract, read_model_description
-from fmpy.fmi2 import FMU2Slave
+""" + inspect.getsource(_cycle) + """
 for path in sys.argv[1:]:
-    md = read_model_description(path)
-    folder = extract(path)
-    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
-                    instanceName="exit")
-    fmu.instantiate()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    fmu.doStep(0.0, 1e-3)
-    fmu.terminate()
-    fmu.freeInstance()
+    _cycle(read_model_description(path), extract(path), "exit")
 print("freed", len(sys.argv) - 1)
 """
 

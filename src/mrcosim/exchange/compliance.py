@@ -537,6 +537,9 @@ def _child(fmu: Path, names, timeout: float):
     src = str(Path(__file__).resolve().parents[2])
     env["PYTHONPATH"] = src + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
     cmd = [sys.executable, "-m", "mrcosim.exchange.compliance", "--robustness", str(fmu), *names]
+    # the child's fmpy.extract() folders go to a scratch folder removed here, also after a crash
+    scratch = tempfile.mkdtemp(prefix="mrcosim-validate-")
+    env["TMPDIR"] = scratch
     try:
         done = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=timeout)
         stdout, why = done.stdout, f"exit code {done.returncode}: {done.stderr.strip()[-300:] or 'no message'}"
@@ -545,6 +548,8 @@ def _child(fmu: Path, names, timeout: float):
     except subprocess.TimeoutExpired as exc:
         stdout = exc.stdout.decode() if isinstance(exc.stdout, bytes) else (exc.stdout or "")
         why = f"no answer within {timeout} s"
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
     reported, finished = {}, False
     for line in stdout.splitlines():
         try:
