@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import sysconfig
 import tempfile
 from pathlib import Path
@@ -76,4 +77,10 @@ def no_extracted_fmus_left_behind():
             os.environ.pop("TMPDIR", None)
         else:
             os.environ["TMPDIR"] = saved_env
-        shutil.rmtree(private, ignore_errors=True)
+        if list(private.glob("pymp-*")) and "multiprocessing.util" in sys.modules:
+            # multiprocessing removes its pymp-* folder at exit (priority -100): remove ours after it
+            from multiprocessing import util
+            util.Finalize(None, shutil.rmtree, args=(str(private),), kwargs={"ignore_errors": True},
+                          exitpriority=-200)
+        else:
+            shutil.rmtree(private, ignore_errors=True)

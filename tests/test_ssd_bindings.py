@@ -138,3 +138,39 @@ def test_run_with_step_and_an_explicit_output_interval_records_at_that_interval(
     (csv,) = out.rglob("results.csv")
     rows = csv.read_text().splitlines()
     assert len(rows) - 1 == 11   # t = 0, 0.01, ..., 0.1
+
+
+# ------------------------------------------------------------------ Vehicle states as start values
+
+def test_vehicle_states_set_before_initialization_are_where_it_starts(fmu_dir):
+    """fmusim and fmpy set start values of initial="exact" variables before initialization; the
+    Vehicle's states are such outputs, and the car starts from them (a free vibration from zs0)."""
+    from fmpy import simulate_fmu
+
+    from mrcosim.physics.vehicle import QuarterCar, QuarterCarParameters
+    from mrcosim.spec import VEHICLE
+    start = {"body_displacement": 0.01, "wheel_velocity": -0.2}
+    result = simulate_fmu(str(fmu_dir / "Vehicle.fmu"), stop_time=0.05, output_interval=0.01, start_values=start,
+                          output=["body_displacement", "wheel_velocity", "suspension_deflection"])
+    assert result["body_displacement"][0] == 0.01 and result["wheel_velocity"][0] == -0.2
+    assert result["suspension_deflection"][0] == 0.01
+    params = VEHICLE.defaults()
+    car = QuarterCar(QuarterCarParameters.from_dict(params), params["max_internal_step"], [0.01, 0.0, 0.0, -0.2])
+    for _ in range(5):
+        car.step(0.01, 0.0, 0.0, 0.0)
+    assert result["body_displacement"][-1] == pytest.approx(car.x[0], rel=1e-12)
+
+
+def test_a_derived_start_value_that_contradicts_the_states_is_refused(fmu_dir):
+    from fmpy import simulate_fmu
+    from fmpy.fmi1 import FMICallException
+    messages = []
+
+    def logger(component, instance, status, category, message):
+        messages.append(message.decode("utf-8", "replace"))
+    with pytest.raises(FMICallException) as info:
+        simulate_fmu(str(fmu_dir / "Vehicle.fmu"), stop_time=0.01, start_values={"suspension_deflection": 0.3},
+                     logger=logger)
+    assert info.value.status == 3   # fmi2Error at fmi2ExitInitializationMode
+    assert any("start value of 'suspension_deflection' (0.3) contradicts body_displacement - wheel_displacement"
+               in m for m in messages), messages
