@@ -107,7 +107,9 @@ from __future__ import annotations
 import bisect
 import csv
 import math
+import os
 import random
+import stat
 from array import array
 from pathlib import Path
 
@@ -398,8 +400,6 @@ def _read_rows(path, name: str) -> list[list[str]]:
     anything but a regular file) and again while reading, so that a file that grows or a device never
     takes more than the bound; errors name the file and the row, never the content.
     """
-    import os
-    import stat
     try:
         with open(path, "rb") as fh:
             info = os.fstat(fh.fileno())
