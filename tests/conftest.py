@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import sysconfig
 import tempfile
 from pathlib import Path
@@ -62,6 +63,13 @@ def extracted_fmu_folders(root: Path) -> list[str]:
     return sorted(p.name for p in Path(root).iterdir() if p.is_dir() and (p / "modelDescription.xml").is_file())
 
 
+def _model_name(folder: Path) -> str:
+    import re
+    head = (folder / "modelDescription.xml").read_text(encoding="utf-8", errors="replace")[:2000]
+    match = re.search(r'modelName="([^"]*)"', head)
+    return match.group(1) if match else "?"
+
+
 @pytest.fixture(scope="session", autouse=True)
 def no_extracted_fmus_left_behind():
     """The suite leaves no extracted FMU in the temp dir (issue 11: one make test left 588 folders, 599 MB).
@@ -76,11 +84,18 @@ def no_extracted_fmus_left_behind():
     try:
         yield private
         left = extracted_fmu_folders(private)
-        assert not left, f"{len(left)} extracted FMU folder(s) left in the temp dir: {left[:10]}"
+        models = sorted({_model_name(private / name) for name in left})
+        assert not left, f"{len(left)} extracted FMU folder(s) left in the temp dir: {left[:10]} (models {models})"
     finally:
         tempfile.tempdir = saved_dir
         if saved_env is None:
             os.environ.pop("TMPDIR", None)
         else:
             os.environ["TMPDIR"] = saved_env
-        shutil.rmtree(private, ignore_errors=True)
+        if list(private.glob("pymp-*")) and "multiprocessing.util" in sys.modules:
+            # multiprocessing removes its pymp-* folder at exit (priority -100): remove ours after it
+            from multiprocessing import util
+            util.Finalize(None, shutil.rmtree, args=(str(private),), kwargs={"ignore_errors": True},
+                          exitpriority=-200)
+        else:
+            shutil.rmtree(private, ignore_errors=True)

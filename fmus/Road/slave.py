@@ -13,6 +13,9 @@ class Road(SpecSlave):
         self.t = self._time
 
     def advance(self, t, h, inputs):
+        # outputs are computed when read (fmi_slave); reaching the new distance here makes a road that cannot
+        # go there (beyond its grid bound) refuse this step, as the native Road does, not a later getReal
+        self.road.height_at(t + h)
         self.t = t + h
 
     def compute_outputs(self, inputs):
