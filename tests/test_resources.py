@@ -45,9 +45,12 @@ def test_a_run_removes_the_folders_it_extracted(fmu_dir, private_tmp):
 
 
 def test_a_run_that_fails_in_initialization_removes_its_folders(fmu_dir, private_tmp):
-    result = run(SCENARIOS / "passive-linear.toml",
-                 overrides=["experiment.stop_time=0.05", "experiment.warmup=0.0", "components.Vehicle.parameters.ms=-1.0"], fmu_dir=fmu_dir)
-    assert not result.complete and "ms" in result.runs[0].error
+    # an FMU-checked range fails before the first step (master.run.check_parameter_ranges), folders removed
+    from mrcosim.master.cosim import ConfigurationError
+    with pytest.raises(ConfigurationError, match="ms"):
+        run(SCENARIOS / "passive-linear.toml",
+            overrides=["experiment.stop_time=0.05", "experiment.warmup=0.0", "components.Vehicle.parameters.ms=-1.0"],
+            fmu_dir=fmu_dir)
     assert list(private_tmp.iterdir()) == []
 
 
