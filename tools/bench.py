@@ -13,20 +13,28 @@ other in this process:
     master's module is read from git (``git show``) and the FMUs are built
     from that commit's sources (``git archive``, cached under
     build/bench-baseline/). Skipped with a message without git history.
-``master``
-    this tree's master (``mrcosim.master.cosim``) and Python-flavour FMUs.
+``master, python FMUs`` and ``master, native FMUs``
+    this tree's master (``mrcosim.master.cosim``) with each FMU flavour.
 ``pure Python loop``
     the closed loop written by hand in one Python function, on the same
     physics core objects (road of the seed, tanh damper coefficients, the
     project's controller, classical RK4 on scalars, controller sampled every
     1 ms): ``Loop`` of tools/tune_controllers.py, 4 RK4 sub-steps per 1 ms,
     its accuracy measured there (``validate``) and here (KPI column).
+``libcosim, native FMUs``
+    libcosim (libcosimpy) running the case's exported SSP with the native
+    FMUs: its own fixed-step algorithm (the master's ``jacobi-transfer``),
+    its observer recording the KPI signals; stepping time only.
+``container FMU, native FMUs``
+    fmpy's container FMU (Rust) around the native FMUs, one fmi2DoStep per
+    macro step (the master's ``sequential-transfer``) and one fmi2GetReal of
+    the KPI outputs, by raw ctypes calls.
 ``C loop``
-    the same loop compiled (monolithic C). Hook: a function
-    ``monolithic_c_loop(controller, seed, stop_time, period) -> dict`` in
-    tools/bench_fmus.py returning ``{"wall_time": s, "columns": {...}}``
-    (columns as the pure Python loop's); the row is skipped with a message
-    while that function does not exist.
+    the loop as one C program over the native physics
+    (``monolithic_c_loop`` of tools/bench_fmus.py: tools/bench_monolith.c,
+    the variant's default parameters): the speed limit. It returns no time
+    histories (a speed limit, not a physics reference), so its KPI column
+    is empty.
 
 Per engine and case: wall time of the stepping loop only (FMUs
 instantiated and initialized before the clock starts, terminated after it
@@ -52,6 +60,7 @@ import json
 import subprocess
 import sys
 import tarfile
+import tempfile
 import time
 import types
 from io import BytesIO
@@ -147,6 +156,75 @@ def time_master(cosim, recorder, n_steps: int) -> dict:
             "bytes_per_sample": _recorder_bytes_per_sample(recorder)}
 
 
+def _flavour_dir(kind: str, folder=None) -> Path:
+    """This tree's FMUs of one flavour: ``folder`` if given, else build/fmus/<kind> (built when missing)."""
+    from mrcosim.build import all_specs, build_all, kind_dir
+    folder = Path(folder) if folder else kind_dir(kind)
+    if not all((folder / f"{name}.fmu").is_file() for name in all_specs()):
+        build_all(folder, kind=kind)
+    return folder
+
+
+def time_libcosim(scenario, case: str, seed, overrides, native_dir: Path, work: Path) -> dict:
+    """libcosim (Open Simulation Platform, C++) running the case's SSP with the native FMUs.
+
+    Its own fixed-step algorithm (the master's ``jacobi-transfer``); wall time of
+    ``simulate_until`` only (loading the archive is not counted), its observer recording the
+    quarter-car KPI signals."""
+    from mrcosim.exchange.libcosim import run_libcosim
+    from mrcosim.exchange.ssp_export import export_ssp
+    ssp = export_ssp(scenario, case, out=work / f"{case}.ssp", seed=seed, fmu_dir=native_dir, overrides=overrides)
+    run = run_libcosim(ssp)
+    return {"wall_time": run.wall_time, "columns": run.columns}
+
+
+def time_container(scenario, case: str, seed, overrides, native_dir: Path, work: Path, n_steps: int,
+                   step: float) -> dict:
+    """fmpy's container FMU (Rust) around the native FMUs, stepped by raw ctypes calls.
+
+    Per macro step one fmi2DoStep of the container (it steps the four FMUs and transfers their
+    connections itself: the master's ``sequential-transfer``) and one fmi2GetReal of the three KPI
+    outputs into preallocated arrays; initialization is not counted."""
+    import ctypes
+    import shutil
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from mrcosim.exchange.container import export_container
+    fmu = export_container(scenario, case, out=work / f"{case}-container.fmu", seed=seed, fmu_dir=native_dir,
+                           overrides=overrides)
+    md = read_model_description(fmu)
+    unzip = extract(fmu)
+    names = ("body_acceleration", "suspension_deflection", "tyre_deflection")
+    refs = {v.name: v.valueReference for v in md.modelVariables}
+    slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="bench")
+    try:
+        slave.instantiate()
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
+        vrs = (ctypes.c_uint * 3)(*(refs[n] for n in names))
+        values = (ctypes.c_double * 3)()
+        rows = np.empty((n_steps + 1, 3))
+        get, do_step, component = slave.fmi2GetReal, slave.fmi2DoStep, slave.component
+        start = time.perf_counter()
+        get(component, vrs, 3, values)
+        rows[0] = values
+        for k in range(n_steps):
+            if do_step(component, k * step, step, 1) != 0:
+                raise RuntimeError(f"container doStep at t = {k * step:g} s failed")
+            get(component, vrs, 3, values)
+            rows[k + 1] = values
+        wall = time.perf_counter() - start
+        slave.terminate()
+    finally:
+        slave.freeInstance()
+        shutil.rmtree(unzip, ignore_errors=True)
+    columns = {"time": step * np.arange(n_steps + 1)}
+    columns.update({f"Vehicle.{n}": rows[:, i] for i, n in enumerate(names)})
+    return {"wall_time": wall, "columns": columns}
+
+
 def _c_loop_hook():
     path = REPO / "tools" / "bench_fmus.py"
     if not path.is_file():
@@ -174,7 +252,7 @@ def _kpis(columns: dict, cfg, warmup: float) -> dict:
     return metrics.kpis(np.asarray(columns["time"]), signals, warmup=warmup, kt=kt, static_load=static)
 
 
-def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: bool = True, repeat: int = 1,
+def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline: bool = True, repeat: int = 1,
           log=lambda text: print(text, file=sys.stderr, flush=True)) -> dict:
     overrides = [] if stop_time is None else [f"experiment.stop_time={float(stop_time)!r}"]
     if stop_time is not None and load_scenario(scenario).experiment.warmup >= stop_time:
@@ -197,6 +275,7 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: 
             old = baseline_engine()
         except (RuntimeError, subprocess.CalledProcessError) as exc:
             skipped["baseline master"] = str(exc).splitlines()[0]
+    flavour_dirs = {kind: _flavour_dir(kind, (fmu_dirs or {}).get(kind)) for kind in ("python", "native")}
     c_loop, why = _c_loop_hook()
     if c_loop is None:
         skipped["C loop"] = why
@@ -206,7 +285,7 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: 
     for case in sc.cases:
         one = copy.copy(sc)
         one.cases = [case]
-        _, plans = prepare(one, fmu_dir)
+        _, plans = prepare(one, flavour_dirs["native"])
         _, _, cosim, recorder = plans[0]
         params = cosim.parameters
         cfg = loop_config(fmu_names, params)
@@ -232,10 +311,17 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: 
                 module.CoSimulation(system, paths, params, exp.step, coupling=exp.coupling,
                                     step_multiples=exp.step_multiples, stop_time=exp.stop_time),
                 module.Recorder(recorder.variables, exp.record_every), n))
-        best("master", lambda: time_master(
-            CoSimulation(system, fmu_paths(system, fmu_dir), params, exp.step, coupling=exp.coupling,
-                         step_multiples=exp.step_multiples, stop_time=exp.stop_time),
-            Recorder(recorder.variables, exp.record_every), n))
+        for kind, folder in flavour_dirs.items():
+            best(f"master, {kind} FMUs", lambda folder=folder: time_master(
+                CoSimulation(system, fmu_paths(system, folder), params, exp.step, coupling=exp.coupling,
+                             step_multiples=exp.step_multiples, stop_time=exp.stop_time),
+                Recorder(recorder.variables, exp.record_every), n))
+
+        with tempfile.TemporaryDirectory() as work:
+            best("libcosim, native FMUs", lambda: time_libcosim(scenario, case.name, seed, overrides,
+                                                                 flavour_dirs["native"], Path(work)))
+            best("container FMU, native FMUs", lambda: time_container(
+                scenario, case.name, seed, overrides, flavour_dirs["native"], Path(work), n, exp.step))
 
         def pure():
             start = time.perf_counter()
@@ -246,17 +332,18 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dir=None, baseline: 
             log(f"{case.name}: C loop")
             engines["C loop"] = c_loop(controller, seed, exp.stop_time, period)
         for name, res in engines.items():
-            kpis = _kpis(res["columns"], cfg, exp.warmup)
+            kpis = _kpis(res["columns"], cfg, exp.warmup) if res["columns"] is not None else None
             rows.append({"case": case.name, "engine": name, "steps": n, "wall_time": res["wall_time"],
                          "init_time": res.get("init_time"), "us_per_step": 1e6 * res["wall_time"] / n,
                          "bytes_per_sample": res.get("bytes_per_sample"),
-                         "n_signals": len(res["columns"]) - 1,
-                         "max_kpi_relative_difference": max(abs(kpis[k] / ref_kpis[k] - 1.0) for k in TABLE_KPIS)})
+                         "n_signals": None if res["columns"] is None else len(res["columns"]) - 1,
+                         "max_kpi_relative_difference": None if kpis is None else
+                         max(abs(kpis[k] / ref_kpis[k] - 1.0) for k in TABLE_KPIS)})
         base = {name: engines[name]["wall_time"] for name in ("pure Python loop", "C loop") if name in engines}
         for row in rows[-len(engines):]:
             row["ratio_to_pure_python"] = row["wall_time"] / base["pure Python loop"]
             row["ratio_to_c"] = row["wall_time"] / base["C loop"] if "C loop" in base else None
-            if row["engine"] == "master" and "baseline master" in engines:
+            if row["engine"].startswith("master, ") and "baseline master" in engines:
                 row["speedup_vs_baseline"] = engines["baseline master"]["wall_time"] / row["wall_time"]
     return {"scenario": sc.name, "stop_time": exp.stop_time, "step": exp.step, "coupling": exp.coupling,
             "seed": seed, "controller_period": period, "baseline_commit": BASELINE, "repeat": repeat,
@@ -272,7 +359,8 @@ def table(data: dict) -> str:
     rows = [[r["case"], r["engine"], f"{r['us_per_step']:.1f}", f"{r['ratio_to_pure_python']:.2f}",
              num(r["ratio_to_c"], ".1f"), num(r.get("speedup_vs_baseline"), ".2f"), num(r["init_time"], ".2f"),
              "-" if r["bytes_per_sample"] is None else f"{r['bytes_per_sample']:.0f} ({r['n_signals']})",
-             f"{100 * r['max_kpi_relative_difference']:.3f}"] for r in data["rows"]]
+             num(None if r["max_kpi_relative_difference"] is None else 100 * r["max_kpi_relative_difference"], ".3f")]
+            for r in data["rows"]]
     title = (f"{data['scenario']}: {data['stop_time']:g} s, seed {data['seed']}, step {1e3 * data['step']:g} ms, "
              f"{data['coupling']}; one process; us/step = stepping loop wall time / macro steps")
     text = title + "\n" + _format(head, rows)
@@ -287,14 +375,17 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-time", type=float, help="stop time in s (overrides --quick)")
     ap.add_argument("--seed", type=int, help="road seed (default: the scenario's first)")
     ap.add_argument("--scenario", default=str(SCENARIO), help="scenario file (default paper-table4.toml)")
-    ap.add_argument("--fmu-dir", help="folder with this tree's FMUs (default build/fmus, built when missing)")
+    ap.add_argument("--python-fmus", metavar="DIR", help="this tree's Python-flavour FMUs "
+                                                          "(default build/fmus/python, built when missing)")
+    ap.add_argument("--native-fmus", metavar="DIR", help="this tree's native FMUs (default build/fmus/native)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per engine and case; the fastest counts")
     ap.add_argument("--no-baseline", action="store_true", help="leave out the baseline master")
     ap.add_argument("--json", "--out", dest="json", help="write the measurements to this JSON file")
     args = ap.parse_args(argv)
     stop = args.stop_time if args.stop_time is not None else (QUICK_STOP_TIME if args.quick else None)
     try:
-        data = bench(args.scenario, stop, args.seed, args.fmu_dir, baseline=not args.no_baseline,
+        data = bench(args.scenario, stop, args.seed, {"python": args.python_fmus, "native": args.native_fmus},
+                     baseline=not args.no_baseline,
                      repeat=max(1, args.repeat))
     except ValueError as exc:   # ScenarioError / ConfigurationError: one line, no traceback
         print(f"bench: error: {exc}", file=sys.stderr)

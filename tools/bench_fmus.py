@@ -247,6 +247,19 @@ def monolith(work: Path) -> Path:
     return exe
 
 
+def monolithic_c_loop(controller: dict, seed, stop_time: float, period: float, repeat: int = 3) -> dict:
+    """tools/bench.py's C-loop row: the monolith's best wall time over ``stop_time`` at 1 ms steps.
+
+    The variant's default parameters and the monolith's own road (a speed limit: the cost of the
+    arithmetic does not depend on the gains); no time histories, so ``columns`` is None."""
+    steps = int(round(stop_time / H))
+    with tempfile.TemporaryDirectory() as tmp:
+        exe = monolith(Path(tmp))
+        done = subprocess.run([str(exe), str(controller.get("variant", "passive")), "tanh", str(steps), str(repeat)],
+                              capture_output=True, text=True, check=True)
+    return {"wall_time": float(done.stdout.split()[0]) * 1e-6 * steps, "columns": None}
+
+
 def loop_through_ctypes(fmu_dir: Path, controller: str, steps: int, repeat: int) -> float:
     """us per 1 ms step of the four native FMUs stepped from Python by raw ctypes calls (Gauss-Seidel order)."""
     names = ("Road", "Vehicle", "Controller", "Damper")
