@@ -53,16 +53,10 @@ def kpi_rows(rows):
 
 @pytest.fixture(scope="session")
 def dask_client():
-    import logging
-    from distributed import Client, LocalCluster
-    cluster = LocalCluster(n_workers=2, threads_per_worker=1, processes=True, host="127.0.0.1",
-                           dashboard_address=None, silence_logs=logging.ERROR)
-    client = Client(cluster)
-    try:
-        yield client
-    finally:
-        client.close()
-        cluster.close()
+    # the engine's own LocalCluster: its workers' temp dir goes with it, also what a killed worker left
+    from mrcosim.sweep.engine import Engine
+    with Engine(workers=2, cluster=True) as engine:
+        yield engine.client
 
 
 @pytest.fixture(scope="module")
@@ -172,7 +166,8 @@ def test_failing_point_is_recorded_with_its_error_and_the_rest_go_on(tmp_path, d
     by_c0 = {r[C0]: r for r in outcome.rows}
     assert by_c0[1000.0]["status"] == "ok" and by_c0[1000.0]["error"] == ""
     bad = by_c0[1e7]
-    assert bad["status"] == "failed" and "nan" in bad["error"] and "\n" not in bad["error"]
+    # c0 = 1e7 N.s/m makes the held-force coupling blow up: the master's plausibility check stops it
+    assert bad["status"] == "failed" and bad["error"].startswith("diverged at t = ") and "\n" not in bad["error"]
     # a failed simulation is a result: the same sweep again does not re-run it
     again = run_sweep(sweep, tmp_path / "out", workers=1, progress=False, fmu_dir=fmu_dir, plots=False)
     assert (again.ran, again.skipped) == (0, 2)
@@ -374,12 +369,9 @@ def test_run_jobs_writes_the_same_files_as_a_sequential_run(tmp_path, fmu_dir, c
     out = capsys.readouterr().out
     seq = sorted(p.relative_to(tmp_path / "seq") for p in (tmp_path / "seq").rglob("*") if p.is_file())
     par = sorted(p.relative_to(tmp_path / "par") for p in (tmp_path / "par").rglob("*") if p.is_file())
-    assert seq == par and len(seq) == 6 * 2 + 3
+    assert seq == par and len(seq) == 6 * 2 + 4   # + summary.json, the manifest and two plots
     for rel in seq:
-        a, b = (tmp_path / "seq" / rel).read_bytes(), (tmp_path / "par" / rel).read_bytes()
-        if rel.suffix == ".mat":   # MAT-file header text holds the creation time (scipy.io.savemat)
-            a, b = a[116:], b[116:]
-        assert a == b, rel
+        assert (tmp_path / "seq" / rel).read_bytes() == (tmp_path / "par" / rel).read_bytes(), rel
     assert out.count("wrote 15 files") == 2
 
 

@@ -27,24 +27,15 @@ def add_jobs_argument(p) -> None:
 
 
 def run_on_engine(scenario, args, fmu_dir, out):
-    """``mrcosim run`` through the engine: the Result master.run.run gives, written the same way
-    (``out`` checked first, written atomically under its lock)."""
+    """``mrcosim run`` through the engine: the Result and the files master.run.run gives (runs.run_parallel)."""
     from ..cli import UserError
-    from ..master.results import check_output, output_lock, write_results
     from .engine import default_workers
     from .runs import run_parallel
-    check_output(Path(out))
     try:
-        result = run_parallel(scenario, jobs=args.jobs or default_workers(), scheduler=args.scheduler,
-                              fmu_dir=fmu_dir, progress=True)
+        return run_parallel(scenario, jobs=args.jobs or default_workers(), scheduler=args.scheduler,
+                            fmu_dir=fmu_dir, progress=True, out=out)
     except RuntimeError as exc:   # a run the engine lost (workers died more often than the retries)
         raise UserError(str(exc)) from None
-    except KeyboardInterrupt:
-        print("interrupted: nothing written", file=sys.stderr)
-        raise SystemExit(EXIT_INTERRUPTED) from None
-    with output_lock(Path(out)):
-        write_results(result, Path(out))
-    return result
 
 
 def _load(loader, path, fmu_dir):

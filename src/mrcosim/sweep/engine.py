@@ -24,6 +24,8 @@ from __future__ import annotations
 
 import logging
 import os
+import shutil
+import tempfile
 import uuid
 from typing import Callable, Iterable
 
@@ -57,6 +59,7 @@ class Engine:
         self.client = client
         self._own_client = client is None
         self._cluster = None
+        self._scratch = None   # the LocalCluster workers' temp dir
         self._shared: dict[str, object] = {}   # bundle digest -> its scattered future
 
     @property
@@ -82,10 +85,22 @@ class Engine:
         else:
             # the nannies hand this configuration to their workers: no statistical profiler sampling
             # the point's stack every 10 ms, a slower system monitor (both CPU taken from the points)
-            with dask.config.set(WORKER_CONFIG):
-                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             host="127.0.0.1", dashboard_address=None,
-                                             silence_logs=logging.ERROR)
+            # the workers' temp dir is the engine's own: whatever a worker extracts there (FMUs, bundles) goes
+            # when the engine closes, also when a worker was killed mid-point or Ctrl-C stopped it
+            # (TMPDIR set while the worker processes are spawned: they inherit it before Python starts)
+            self._scratch = tempfile.mkdtemp(prefix="mrcosim-engine-")
+            saved = os.environ.get("TMPDIR")
+            os.environ["TMPDIR"] = self._scratch
+            try:
+                with dask.config.set(WORKER_CONFIG):
+                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                                 host="127.0.0.1", dashboard_address=None,
+                                                 silence_logs=logging.ERROR, local_directory=self._scratch)
+            finally:
+                if saved is None:
+                    os.environ.pop("TMPDIR", None)
+                else:
+                    os.environ["TMPDIR"] = saved
             self.client = Client(self._cluster)
         return self
 
@@ -102,6 +117,9 @@ class Engine:
         if self._cluster is not None:
             self._cluster.close()
             self._cluster = None
+        if self._scratch is not None:
+            shutil.rmtree(self._scratch, ignore_errors=True)
+            self._scratch = None
 
     def map(self, tasks: Iterable[PointTask], bundle: Bundle, on_result: Callable[[PointTask, dict], None],
             progress=None) -> None:
