@@ -161,8 +161,10 @@ def test_the_default_road_over_a_long_run_is_within_the_grid_bound():
 
 # ------------------------------------------------------------------ bounded CSV reads
 
-def test_a_road_csv_that_is_a_device_is_refused_without_reading_it():
-    with pytest.raises(ValueError, match="csv.file '/dev/zero': not a regular file"):
+def test_a_road_csv_that_is_an_endless_device_is_refused_after_the_bound():
+    # /dev/zero grew the process to 23.7 GB: now at most CSV_MAX_BYTES + 1 bytes are read
+    with pytest.raises(ValueError, match=f"csv.file '/dev/zero': cannot read: larger than CSV_MAX_BYTES = "
+                                         f"{limits.CSV_MAX_BYTES} bytes"):
         CsvRoad.from_file("/dev/zero")
 
 
@@ -171,7 +173,7 @@ def test_a_road_csv_larger_than_the_bound_is_refused(tmp_path):
     with open(big, "wb") as fh:
         fh.write(b"distance,height\n")
         fh.truncate(limits.CSV_MAX_BYTES + 1)   # sparse: no time or disk spent
-    with pytest.raises(ValueError, match=f"bytes, more than CSV_MAX_BYTES = {limits.CSV_MAX_BYTES}"):
+    with pytest.raises(ValueError, match=f"cannot read: larger than CSV_MAX_BYTES = {limits.CSV_MAX_BYTES} bytes"):
         CsvRoad.from_file(big)
 
 
@@ -179,7 +181,7 @@ def test_a_road_csv_line_longer_than_the_bound_is_refused_naming_the_row_not_the
     path = tmp_path / "long.csv"
     secret = "S3CRET" * 1000
     path.write_text(f"distance,height\n0,0\n1,{secret}\n")
-    with pytest.raises(ValueError, match=f"row 3: longer than CSV_MAX_LINE = {limits.CSV_MAX_LINE}") as info:
+    with pytest.raises(ValueError, match=f"cannot read: line 3 is longer than CSV_MAX_LINE = {limits.CSV_MAX_LINE} bytes") as info:
         CsvRoad.from_file(path)
     assert "S3CRET" not in str(info.value)
 

@@ -468,12 +468,6 @@ BAD_CSV = {
 }
 
 
-def _unechoed(message: str) -> str:
-    """road.py's message without the file text it quotes (the native reader never quotes it)."""
-    message = re.sub(r"header \[.*\] lacks", "header lacks", message)
-    return re.sub(r"(distance|height) (?:'.*'|\".*\") is not (a number|finite)", r"\1 is not \2", message)
-
-
 def _write(tmp_path, text: str, raw: bytes | None = None):
     path = tmp_path / "road.csv"
     path.write_bytes(raw if raw is not None else text.encode("utf-8"))
@@ -500,7 +494,7 @@ def test_csv_profile_matches_python(lib, no_leak, tmp_path, case):
 @pytest.mark.parametrize("case", sorted(BAD_CSV))
 def test_bad_csv_gives_the_python_message_without_file_text(lib, no_leak, tmp_path, case):
     params = {"profile": "csv", "csv.file": _write(tmp_path, BAD_CSV[case])}
-    assert_same_refusal(lambda: make_road(None, params), lambda: NativeRoad(lib, params), _unechoed)
+    assert_same_refusal(lambda: make_road(None, params), lambda: NativeRoad(lib, params))
 
 
 def test_csv_field_limit_is_pythons(lib, no_leak, tmp_path):
@@ -526,8 +520,7 @@ def test_unreadable_csv_gives_the_python_message(lib, no_leak, tmp_path, kind):
 ])
 def test_csv_that_is_not_utf8_is_refused_without_its_bytes(lib, no_leak, tmp_path, raw, expected):
     params = {"profile": "csv", "csv.file": _write(tmp_path, "", raw)}
-    with pytest.raises(ValueError):
-        make_road(None, params)        # road.py: UnicodeDecodeError -> "cannot read: ..."
+    assert_same_refusal(lambda: make_road(None, params), lambda: NativeRoad(lib, params))
     with pytest.raises(ValueError) as c_error:
         NativeRoad(lib, params)
     assert str(c_error.value) == f"csv.file '{params['csv.file']}': {expected}"
@@ -539,6 +532,8 @@ def test_csv_line_bound(lib, no_leak, tmp_path):
     c.free()
     long_line = "distance,height,pad\n0,0," + "p" * (limits.CSV_MAX_LINE - 3) + "\n1,1,\n"
     path = _write(tmp_path, long_line)
+    assert_same_refusal(lambda: make_road(None, {"profile": "csv", "csv.file": path}),
+                        lambda: NativeRoad(lib, {"profile": "csv", "csv.file": path}))
     with pytest.raises(ValueError) as c_error:
         NativeRoad(lib, {"profile": "csv", "csv.file": path})
     assert str(c_error.value) == (f"csv.file '{path}': cannot read: line 2 is longer than CSV_MAX_LINE = "
@@ -549,6 +544,8 @@ def test_csv_size_bound(lib, no_leak, tmp_path):
     path = tmp_path / "huge.csv"
     with open(path, "wb") as fh:
         fh.truncate(limits.CSV_MAX_BYTES + 1)
+    assert_same_refusal(lambda: make_road(None, {"profile": "csv", "csv.file": str(path)}),
+                        lambda: NativeRoad(lib, {"profile": "csv", "csv.file": str(path)}))
     with pytest.raises(ValueError) as c_error:
         NativeRoad(lib, {"profile": "csv", "csv.file": str(path)})
     assert str(c_error.value) == (f"csv.file '{path}': cannot read: larger than CSV_MAX_BYTES = "
@@ -561,4 +558,4 @@ def test_csv_non_ascii_digits_are_not_numbers_natively(lib, no_leak, tmp_path):
     assert make_road("csv", {"csv.file": path}).distances == (0.0, 1.0)
     with pytest.raises(ValueError) as c_error:
         NativeRoad(lib, {"profile": "csv", "csv.file": path})
-    assert str(c_error.value) == f"csv.file '{path}': row 3: distance is not a number"
+    assert str(c_error.value) == f"csv.file '{path}': row 3: distance is not a number (expected a decimal number, m)"

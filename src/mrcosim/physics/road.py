@@ -106,10 +106,10 @@ from __future__ import annotations
 
 import bisect
 import csv
+import io
 import math
-import os
 import random
-import stat
+import re
 from array import array
 from pathlib import Path
 
@@ -396,38 +396,38 @@ class SineRoad(RoadProfile):
 def _read_rows(path, name: str) -> list[list[str]]:
     """The CSV rows of a road file, read within limits.CSV_MAX_BYTES and CSV_MAX_LINE.
 
-    The size is checked before reading (``csv.file = /dev/zero`` is a character device: refused, as is
-    anything but a regular file) and again while reading, so that a file that grows or a device never
-    takes more than the bound; errors name the file and the row, never the content.
+    At most CSV_MAX_BYTES + 1 bytes are read (``csv.file = /dev/zero`` costs 64 MB, not all memory);
+    lines end at \\n, \\r\\n or \\r (the csv module's own newline handling), each at most CSV_MAX_LINE
+    bytes without its end; the text is strict UTF-8. A line that is too long is reported where its
+    length passes the bound, an invalid byte sequence where it starts, whichever comes first (the
+    native reader, native/physics/road.c, reads the same way and says the same). Errors name the file
+    and the line or row, never the content.
     """
     try:
         with open(path, "rb") as fh:
-            info = os.fstat(fh.fileno())
-            if not stat.S_ISREG(info.st_mode):
-                raise ValueError(f"csv.file '{name}': not a regular file")
-            if info.st_size > CSV_MAX_BYTES:
-                raise ValueError(f"csv.file '{name}': {info.st_size} bytes, more than CSV_MAX_BYTES = {CSV_MAX_BYTES}")
-            lines, total = [], 0
-            while True:
-                raw = fh.readline(CSV_MAX_LINE + 2)   # the line, its end (\r\n) and one byte to tell
-                if not raw:
-                    break
-                total += len(raw)
-                if total > CSV_MAX_BYTES:
-                    raise ValueError(f"csv.file '{name}': more than CSV_MAX_BYTES = {CSV_MAX_BYTES} bytes")
-                if len(raw.rstrip(b"\r\n")) > CSV_MAX_LINE:
-                    raise ValueError(f"csv.file '{name}': row {len(lines) + 1}: longer than CSV_MAX_LINE = "
-                                     f"{CSV_MAX_LINE} bytes")
-                try:
-                    lines.append(raw.decode("utf-8"))
-                except UnicodeDecodeError:
-                    raise ValueError(f"csv.file '{name}': row {len(lines) + 1}: not UTF-8 text") from None
+            data = fh.read(CSV_MAX_BYTES + 1)
     except OSError as exc:
         raise ValueError(f"csv.file '{name}': cannot read: {exc.strerror or type(exc).__name__}") from None
+    if len(data) > CSV_MAX_BYTES:
+        raise ValueError(f"csv.file '{name}': cannot read: larger than CSV_MAX_BYTES = {CSV_MAX_BYTES} bytes")
+    for number, line in enumerate(_LINE_END.split(data), 1):
+        try:
+            line.decode("utf-8")
+            bad = None
+        except UnicodeDecodeError as exc:
+            bad = exc.start
+        if (len(line) if bad is None else bad) > CSV_MAX_LINE:
+            raise ValueError(f"csv.file '{name}': cannot read: line {number} is longer than CSV_MAX_LINE = "
+                             f"{CSV_MAX_LINE} bytes")
+        if bad is not None:
+            raise ValueError(f"csv.file '{name}': cannot read: line {number} is not valid UTF-8")
     try:
-        return list(csv.reader(lines))
-    except csv.Error as exc:   # the reader's message names the line, not its content
-        raise ValueError(f"csv.file '{name}': not a valid CSV file ({exc})") from None
+        return list(csv.reader(io.StringIO(data.decode("utf-8"), newline="")))
+    except csv.Error as exc:   # the reader's messages name a limit, never the content
+        raise ValueError(f"csv.file '{name}': cannot read: {exc}") from None
+
+
+_LINE_END = re.compile(rb"\r\n|\r|\n")
 
 
 class CsvRoad(RoadProfile):

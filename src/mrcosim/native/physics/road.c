@@ -325,13 +325,12 @@ static int csv_read_file(const char *name, const MrcAllocator *allocator, unsign
     FILE *file;
     unsigned char *data;
     size_t used = 0, got, line = 1, line_bytes = 0, i, capacity;
-    char detail[MRC_MESSAGE_SIZE / 2], repr[MRC_MESSAGE_SIZE / 4];
+    char detail[MRC_MESSAGE_SIZE / 2];
     errno = 0;
     file = fopen(name, "rb");
     if (file == NULL) {
         int code = errno;
-        mrc_repr_string(repr, sizeof repr, name);
-        mrc_format(detail, sizeof detail, "cannot read: [Errno %d] %s: %s", code, strerror(code), repr);
+        mrc_format(detail, sizeof detail, "cannot read: %s", strerror(code));
         csv_message(message, size, name, detail);
         return -1;
     }
@@ -365,8 +364,7 @@ static int csv_read_file(const char *name, const MrcAllocator *allocator, unsign
         int code = errno;
         fclose(file);
         release(allocator, data);
-        mrc_repr_string(repr, sizeof repr, name);
-        mrc_format(detail, sizeof detail, "cannot read: [Errno %d] %s: %s", code, strerror(code), repr);
+        mrc_format(detail, sizeof detail, "cannot read: %s", strerror(code));
         csv_message(message, size, name, detail);
         return -1;
     }
@@ -811,8 +809,8 @@ static int csv_load(MrcRoad *road, const char *name, char *message, size_t size)
                 }
             }
             if (!found_d || !found_h) {
-                mrc_format(detail, sizeof detail, "row %lu: header lacks column(s) %s "
-                           "(need distance,height in m)", (unsigned long)row,
+                mrc_format(detail, sizeof detail, "row %lu: the header lacks column(s) %s "
+                           "(expected a header row distance,height, in m)", (unsigned long)row,
                            !found_d && !found_h ? "distance, height" : (!found_d ? "distance" : "height"));
                 csv_message(message, size, name, detail);
                 rc = -1;
@@ -837,13 +835,15 @@ static int csv_load(MrcRoad *road, const char *name, char *message, size_t size)
                     strip(&b, &n);
                 }
                 if (parse_python_float(b, n, scratch, scratch_size, &values[c]) != 0) {
-                    mrc_format(detail, sizeof detail, "row %lu: %s is not a number", (unsigned long)row, labels[c]);
+                    mrc_format(detail, sizeof detail, "row %lu: %s is not a number (expected a decimal number, m)",
+                               (unsigned long)row, labels[c]);
                     csv_message(message, size, name, detail);
                     rc = -1;
                     goto done;
                 }
                 if (!isfinite(values[c])) {
-                    mrc_format(detail, sizeof detail, "row %lu: %s is not finite", (unsigned long)row, labels[c]);
+                    mrc_format(detail, sizeof detail, "row %lu: %s is not finite (expected a finite number, m)",
+                               (unsigned long)row, labels[c]);
                     csv_message(message, size, name, detail);
                     rc = -1;
                     goto done;
