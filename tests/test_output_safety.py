@@ -207,6 +207,11 @@ else:
             time.sleep(120)
         if mode == "sigint-second-run" and len(started) == 2:
             flag.write_text("second run started")
+            def paced(n):   # at least 4 s for the 4000 steps, so the SIGINT lands inside the run on any machine
+                time.sleep(0.001)
+                if progress is not None:
+                    progress(n)
+            return real_loop(cosim, recorder, n_steps, progress=paced)
         if mode == "self-sigint-second-run" and len(started) == 2:
             steps = []
             def counting(n):

@@ -57,6 +57,7 @@ import argparse
 import copy
 import importlib.util
 import json
+import shutil
 import subprocess
 import sys
 import tarfile
@@ -151,6 +152,9 @@ def time_master(cosim, recorder, n_steps: int) -> dict:
         wall = time.perf_counter() - start
     finally:
         cosim.terminate()
+        for slave in cosim.slaves.values():   # the baseline master leaves its extracted FMUs (issue 11)
+            if getattr(slave, "unzipdir", None):
+                shutil.rmtree(slave.unzipdir, ignore_errors=True)
     columns = {k: np.asarray(v, dtype=float) for k, v in recorder.columns().items()}
     return {"wall_time": wall, "init_time": init, "columns": columns,
             "bytes_per_sample": _recorder_bytes_per_sample(recorder)}
@@ -186,7 +190,6 @@ def time_container(scenario, case: str, seed, overrides, native_dir: Path, work:
     connections itself: the master's ``sequential-transfer``) and one fmi2GetReal of the three KPI
     outputs into preallocated arrays; initialization is not counted."""
     import ctypes
-    import shutil
     from fmpy import extract, read_model_description
     from fmpy.fmi2 import FMU2Slave
     from mrcosim.exchange.container import export_container

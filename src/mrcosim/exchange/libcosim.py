@@ -33,6 +33,9 @@ samples are read here through the C function directly.
 from __future__ import annotations
 
 import math
+import os
+import shutil
+import tempfile
 import time as _time
 from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
 from dataclasses import dataclass, field
@@ -144,6 +147,12 @@ def run_libcosim(ssp_path, *, step: float | None = None, stop_time: float | None
     from libcosimpy.CosimObserver import CosimObserver
     log_output_level(CosimLogLevel.WARNING)   # libcosim's default prints every FMI Library call (debug)
     content = _read_checked(ssp_path)
+    # libcosim unpacks each FMU into the temp dir and leaves it there: give it a scratch TMPDIR of its own,
+    # removed (with what it unpacked) when the run ends
+    scratch = tempfile.mkdtemp(prefix="mrcosim-libcosim-")
+    saved_tmpdir = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = scratch
+    execution = None
     try:
         step, stop, record = _settings(content, step, stop_time, record)
         try:
@@ -182,6 +191,12 @@ def run_libcosim(ssp_path, *, step: float | None = None, stop_time: float | None
         return run
     finally:
         remove(content)
+        del execution   # frees the FMU instances before their folders go
+        if saved_tmpdir is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved_tmpdir
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 def _check_parameters(last, content, index, variables) -> tuple[list[str], int]:
@@ -210,6 +225,12 @@ def run_ours(ssp_path, *, coupling: str = "jacobi-transfer", step: float | None 
     """Run ``ssp_path`` (its FMUs, parameter values and system) in ``mrcosim.master``."""
     from ..master.cosim import CoSimulation, Recorder, run_loop
     content = _read_checked(ssp_path)
+    # libcosim unpacks each FMU into the temp dir and leaves it there: give it a scratch TMPDIR of its own,
+    # removed (with what it unpacked) when the run ends
+    scratch = tempfile.mkdtemp(prefix="mrcosim-libcosim-")
+    saved_tmpdir = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = scratch
+    execution = None
     try:
         step, stop, record = _settings(content, step, stop_time, record)
         cosim = CoSimulation(content.system, content.fmus, content.parameters, step, coupling=coupling,
@@ -224,6 +245,12 @@ def run_ours(ssp_path, *, coupling: str = "jacobi-transfer", step: float | None 
         return run
     finally:
         remove(content)
+        del execution   # frees the FMU instances before their folders go
+        if saved_tmpdir is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved_tmpdir
+        shutil.rmtree(scratch, ignore_errors=True)
 
 
 @dataclass

@@ -65,7 +65,7 @@ def run_parallel(scenario, *, jobs: int | None = None, scheduler: str | None = N
             if bar is not None:
                 bar.close()
         result = _result(scenario, plans, results, interrupted)
-        if out is not None and any(r.complete for r in result.runs):
+        if out is not None and results:   # interrupted before any run ended: nothing replaces the old
             try:
                 write_results(result, Path(out))
             except OutputError as exc:
