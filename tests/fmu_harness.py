@@ -21,6 +21,10 @@ from mrcosim.physics.params import available_sets, load_parameter_set
 SPECS = all_specs()
 CSV_PLACEHOLDER = "<csv>"   # replaced by the path of a road CSV file written by the test
 
+# fmpy's logger proxy (fmpy.logging.addLoggerProxy), which formats the variadic message, keeps ONE
+# static Python logger per process: the last one registered receives the messages of every instance.
+# So all instances of every test module share this one callback, kept alive for the whole session, and
+# messages are routed by the instance name the FMU passes with each message.
 _LOG: list[tuple[str, int, str]] = []
 
 

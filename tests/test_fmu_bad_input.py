@@ -23,9 +23,10 @@ import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
+                       fmi2CallbackFunctions, free)
 from fmpy.logging import addLoggerProxy
 
+from fmu_harness import _COUNT, _LOG, _LOGGER   # the one logger callback of the process (fmu_harness)
 from mrcosim.build import all_specs
 from mrcosim.physics import damper
 
@@ -42,22 +43,6 @@ def unzipped(fmu_dir, tmp_path_factory):
         path = fmu_dir / f"{name}.fmu"
         out[name] = (read_model_description(str(path)), extract(str(path), unzipdir=str(root / name)))
     return out
-
-
-# fmpy's logger proxy (fmpy.logging.addLoggerProxy), which formats the variadic message, keeps ONE
-# static Python logger per process: the last one registered receives the messages of every instance.
-# So all instances share one callback, kept alive for the whole module, and messages are routed by
-# the instance name the FMU passes with each message.
-_LOG: list[tuple[str, int, str]] = []
-
-
-def _log(env, instance, status, category, message):
-    _LOG.append((instance.decode("utf-8", "replace") if instance else "", status,
-                 message.decode("utf-8", "replace") if message else ""))
-
-
-_LOGGER = fmi2CallbackLoggerTYPE(_log)
-_COUNT = iter(range(1_000_000))
 
 
 class Instance:
