@@ -43,8 +43,12 @@ and Nelder-Mead iterates as before, so the shipped tuned sets reproduce), but
 one 10 s run through the FMUs costs 11-15 times the fast loop here (measured
 0.52-0.73 s vs 7.9-8.2 s, docs/sweeps.md), more than the 2 cores can make up.
 ``mrcosim tune scenarios/sweeps/tune-fuzzy.toml`` runs the same fuzzy search on
-the FMUs; once the native C FMUs land, compare again (tools/bench_sweep.py
---tune) and retire this loop if the product is within 2x of it.
+the FMUs. With the native C FMUs (now the default) the product is within 2x:
+tools/bench_sweep.py --tune on an idle machine, skyhook search, 4 s on 2
+workers against 2.3 s for this loop (ratio 1.3, same optimum). Retiring the
+loop from the tuning (evaluating through the product, then re-tuning the
+shipped sets on it) is the open part 4 of issue 9; the loop stays the
+benchmark's pure-Python baseline (tools/bench.py) either way.
 
 TUNING (method, also in models/controller-*.toml provenance)
 ------------------------------------------------------------
