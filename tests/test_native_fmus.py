@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import math
-import shutil
 import zipfile
 from xml.etree import ElementTree
 

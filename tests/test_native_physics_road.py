@@ -10,7 +10,6 @@ from __future__ import annotations
 import ctypes
 import math
 import random
-import re
 import struct
 
 import pytest

@@ -304,7 +304,7 @@ def test_value_reference_and_type_errors(hosts, csv_dir, name, vid):
     bad = max(v.valueReference for v in md.modelVariables) + 1
     real = next(v for v in md.modelVariables if v.type == "Real")
     non_real = next((v for v in md.modelVariables if v.type != "Real"), None)
-    calls = [f"gr:{bad}", f"r:{bad}=1", f"i:{bad}=1", f"b:{bad}=1", f"s:{bad}=x", f"gs:{bad}", f"gr:4294967295",
+    calls = [f"gr:{bad}", f"r:{bad}=1", f"i:{bad}=1", f"b:{bad}=1", f"s:{bad}=x", f"gs:{bad}", "gr:4294967295",
              f"gs:{real.valueReference}", f"s:{real.valueReference}=1", f"gi:{real.valueReference}"]
     if non_real is not None:
         calls += [f"gr:{non_real.valueReference}", f"r:{non_real.valueReference}=1"]

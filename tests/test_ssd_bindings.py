@@ -15,7 +15,7 @@ import pytest
 
 from mrcosim.cli import main
 from mrcosim.exchange.ssp_export import export_ssp
-from mrcosim.master.bindings import _checked_names, parameter_bindings
+from mrcosim.master.bindings import open_ssp, parameter_bindings
 from mrcosim.master.cli import step_overrides
 from mrcosim.master.run import run
 from mrcosim.master.ssp import SystemStructureError
@@ -112,8 +112,8 @@ def test_an_ssp_with_an_unsafe_entry_is_not_extracted(tmp_path, name):
     with zipfile.ZipFile(archive, "w") as zf:
         zf.writestr("SystemStructure.ssd", "<x/>")
         zf.writestr(name, "x")
-    with zipfile.ZipFile(archive) as zf, pytest.raises(SystemStructureError, match="unsafe entry name"):
-        _checked_names(zf, str(archive))
+    with pytest.raises(SystemStructureError, match="refusing to extract it"):
+        open_ssp(archive)
     assert main(["run", str(archive)]) == 2
     assert not (tmp_path.parent / "evil.txt").exists()
 

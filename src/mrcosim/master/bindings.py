@@ -13,8 +13,8 @@ ParameterMapping, a binding ``prefix``, a binding source outside the SSD's
 folder.
 
 Archives. ``open_ssp(path)`` extracts an ``.ssp`` into a temporary folder
-(entry names checked first by ``_checked_names``: no absolute paths, no
-``..``, no links; the lead unifies this with ``mrcosim.archive``) and
+(entry names checked first by ``mrcosim.archive.extract``: no absolute
+paths, no ``..``, no links or devices) and
 returns a scenario dict for ``load_scenario``: the system is the archive's
 SystemStructure.ssd, the experiment its DefaultExperiment (start 0, stop
 time) with step, output interval, warm-up and recorded signals from the
@@ -25,10 +25,9 @@ the archive's (every ``source`` in one folder of the archive).
 from __future__ import annotations
 
 import shutil
-import stat
 import tempfile
 import zipfile
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
 from lxml import etree
 
@@ -128,17 +127,6 @@ def beneath(bindings: dict[str, dict[str, Value]], values: dict[str, dict[str, V
 
 # ------------------------------------------------------------------ .ssp archives
 
-def _checked_names(zf: zipfile.ZipFile, origin: str) -> None:
-    """Every entry name is a relative path inside the archive, and no entry is a link."""
-    for info in zf.infolist():
-        name = info.filename
-        parts = PurePosixPath(name.replace("\\", "/")).parts
-        if not name or name.startswith(("/", "\\")) or ".." in parts or (parts and ":" in parts[0]):
-            raise SystemStructureError(f"{origin}: unsafe entry name {name!r} (absolute or with '..'); not extracted")
-        if stat.S_ISLNK(info.external_attr >> 16):
-            raise SystemStructureError(f"{origin}: entry {name!r} is a symbolic link; not extracted")
-
-
 def open_ssp(path: str | Path):
     """Extract an SSP and describe it for ``load_scenario`` -> (scenario dict, FMU folder, extraction folder).
 
@@ -147,13 +135,16 @@ def open_ssp(path: str | Path):
     path = Path(path)
     if not zipfile.is_zipfile(path):
         raise SystemStructureError(f"{path} is not an SSP archive (zip)")
+    from ..archive import ArchiveError, extract
     folder = Path(tempfile.mkdtemp(prefix="mrcosim-ssp-"))
     try:
         with zipfile.ZipFile(path) as zf:
-            _checked_names(zf, str(path))
             if "SystemStructure.ssd" not in zf.namelist():
                 raise SystemStructureError(f"{path} is not an SSP archive: it has no SystemStructure.ssd")
-            zf.extractall(folder)
+        try:
+            extract(path, folder)   # every entry name checked before anything is written
+        except ArchiveError as exc:
+            raise SystemStructureError(str(exc)) from None
         ssd = folder / "SystemStructure.ssd"
         try:
             root = etree.parse(str(ssd)).getroot()

@@ -34,7 +34,7 @@ from ..physics.limits import INT32_MAX, INT32_MIN
 from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
 from .bindings import beneath, parameter_bindings
 from .plausibility import checked_recorder
-from .scenario import SET_MARKER, Scenario, ScenarioError, Value, load_scenario
+from .scenario import SET_MARKER, Scenario, Value, load_scenario
 from .ssp import SystemStructureError, read_ssd
 
 KPI_SIGNALS = {"body_acceleration": "Vehicle.body_acceleration",
