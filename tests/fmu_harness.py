@@ -37,6 +37,16 @@ _LOGGER = fmi2CallbackLoggerTYPE(_log)
 _COUNT = iter(range(10_000_000))
 
 
+def logging_callbacks() -> fmi2CallbackFunctions:
+    """Host callbacks with the process's one logger (_LOGGER) and calloc/free; keep them alive with the FMU."""
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _LOGGER
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(byref(callbacks))
+    return callbacks
+
+
 class Instance:
     """One FMU instance; ``messages`` are the (status, text) pairs it logged."""
 
@@ -51,13 +61,8 @@ class Instance:
         self.instance_name = f"{label}_{next(_COUNT)}"
         self.fmu = FMU2Slave(guid=md.guid, unzipDirectory=directory,
                              modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.instance_name)
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = _LOGGER
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(callbacks))
-        self._callbacks = callbacks
-        self.fmu.instantiate(callbacks=callbacks, loggingOn=logging_on)
+        self._callbacks = logging_callbacks()
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
 
     @property
     def messages(self) -> list[tuple[int, str]]:

@@ -17,16 +17,13 @@
 from __future__ import annotations
 
 import math
-from ctypes import byref
 
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, free)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave
 
-from fmu_harness import _COUNT, _LOG, _LOGGER   # the one logger callback of the process (fmu_harness)
+from fmu_harness import _COUNT, _LOG, logging_callbacks   # the one logger callback of the process
 from mrcosim.build import all_specs
 from mrcosim.physics import damper
 
@@ -56,13 +53,8 @@ class Instance:
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=directory,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
                              instanceName=self.instance_name)
-        callbacks = fmi2CallbackFunctions()
-        callbacks.logger = _LOGGER
-        callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-        callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        addLoggerProxy(byref(callbacks))
-        self._callbacks = callbacks
-        self.fmu.instantiate(callbacks=callbacks, loggingOn=True)
+        self._callbacks = logging_callbacks()
+        self.fmu.instantiate(callbacks=self._callbacks, loggingOn=True)
         self.fmu.setupExperiment(startTime=0.0)
 
     @property

@@ -143,6 +143,20 @@ def _check_axis_key(origin, where, key) -> None:
                                   f"or cases.NAME.…")
 
 
+def only_table(data: dict, origin: str, name: str, allowed: set) -> dict:
+    """The file's one ``[name]`` table, holding only ``allowed`` keys (sweep and tune files)."""
+    extra = sorted(set(data) - {name})
+    if extra:
+        raise _err(origin, extra[0], f"unknown key; a {name} file has one [{name}] table")
+    body = data.get(name)
+    if not isinstance(body, dict):
+        raise _err(origin, name, f"missing [{name}] table")
+    extra = sorted(set(body) - allowed)
+    if extra:
+        raise _err(origin, f"{name}.{extra[0]}", f"unknown key; allowed here: {', '.join(sorted(allowed))}")
+    return body
+
+
 def read_toml(path: Path, what: str) -> dict:
     """A study file's TOML; a missing, unreadable or invalid file is one SweepError naming it."""
     try:
@@ -165,15 +179,7 @@ def load_sweep(path: str | Path, fmu_dir=None) -> Sweep:
 
 def parse_sweep(data: dict, origin: str, base_dir: Path, path: Path | None = None, *,
                 check_fmus: bool = True, fmu_dir=None) -> Sweep:
-    extra = sorted(set(data) - {"sweep"})
-    if extra:
-        raise _err(origin, extra[0], "unknown key; a sweep file has one [sweep] table")
-    body = data.get("sweep")
-    if not isinstance(body, dict):
-        raise _err(origin, "sweep", "missing [sweep] table")
-    extra = sorted(set(body) - SWEEP_KEYS)
-    if extra:
-        raise _err(origin, f"sweep.{extra[0]}", f"unknown key; allowed here: {', '.join(sorted(SWEEP_KEYS))}")
+    body = only_table(data, origin, "sweep", SWEEP_KEYS)
     scen = body.get("scenario")
     if not isinstance(scen, str) or not scen.strip():
         raise _err(origin, "sweep.scenario", "expected the path of a scenario file, relative to the sweep file")

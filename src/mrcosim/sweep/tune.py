@@ -54,7 +54,7 @@ from typing import Callable
 
 import numpy as np
 
-from .definition import (Sweep, SweepError, SweepPoint, _check_axis_key, _err, _scalar, parse_sweep,
+from .definition import (Sweep, SweepError, SweepPoint, _check_axis_key, _err, _scalar, only_table, parse_sweep,
                          point_scenario, read_toml, toml_literal)
 from .engine import Engine
 from .point import STATUS_OK
@@ -210,15 +210,7 @@ def load_tune(path: str | Path, fmu_dir=None) -> TuneSpec:
     path = Path(path)
     origin = str(path)
     data = read_toml(path, "tune")
-    extra = sorted(set(data) - {"tune"})
-    if extra:
-        raise _err(origin, extra[0], "unknown key; a tune file has one [tune] table")
-    body = data.get("tune")
-    if not isinstance(body, dict):
-        raise _err(origin, "tune", "missing [tune] table")
-    extra = sorted(set(body) - TUNE_KEYS)
-    if extra:
-        raise _err(origin, f"tune.{extra[0]}", f"unknown key; allowed here: {', '.join(sorted(TUNE_KEYS))}")
+    body = only_table(data, origin, "tune", TUNE_KEYS)
     for key in ("scenario", "case", "baseline"):
         if not isinstance(body.get(key), str) or not body[key]:
             raise _err(origin, f"tune.{key}", "expected a non-empty string")
