@@ -28,7 +28,7 @@ from lxml import etree
 
 from mrcosim.build import REPO
 from mrcosim.exchange import compliance
-from mrcosim.exchange.container import OUTPUTS, export_container
+from mrcosim.exchange.container import OUTPUTS, export_container, transfer_order
 from mrcosim.exchange.libcosim import compare, run_libcosim, run_ours
 from mrcosim.exchange.ssp_export import export_ssp, read_ssp
 from mrcosim.master import ssp as master_ssp
@@ -228,8 +228,49 @@ def test_fmpy_ssp_runs_numeric_parameters_one_sample_early_and_from_zero_inputs(
 
 @pytest.fixture(scope="module")
 def container(fmu_dir, tmp_path_factory):
+    """The container with the SSD's connections in SSD order (the scenario's coupling set to it)."""
     return export_container(SCENARIO, CASE, out=tmp_path_factory.mktemp("c") / "QuarterCar.fmu", seed=SEED,
+                            fmu_dir=fmu_dir, overrides=['experiment.coupling="sequential-transfer"'])
+
+
+@pytest.fixture(scope="module")
+def jacobi_container(fmu_dir, tmp_path_factory):
+    """The container as exported by default: the scenario's Jacobi coupling written into its connections."""
+    return export_container(SCENARIO, CASE, out=tmp_path_factory.mktemp("cj") / "QuarterCar.fmu", seed=SEED,
                             fmu_dir=fmu_dir)
+
+
+def test_the_default_container_transfers_in_the_masters_jacobi_order(jacobi_container, fmu_dir):
+    with zipfile.ZipFile(jacobi_container) as zf:
+        config = json.loads(zf.read("resources/container.json"))
+    names = [c["name"] for c in config["components"]]
+    _, (_, _, cosim, _) = _case_cosim(fmu_dir)
+    written = [(names[c["srcComponent"]], c["srcValueReferences"][0], names[c["dstComponent"]],
+                c["dstValueReferences"][0]) for c in config["connections"]]
+    planned = [(s.name, s.vr[o], d.name, d.vr[i]) for s, o, d, i in transfer_order(cosim)]
+    assert written == planned
+    # the loop break: the damper force reaches the Vehicle before and after the loop is evaluated
+    force = (cosim.slaves["Damper"].vr["damper_force"], cosim.slaves["Vehicle"].vr["damper_force"])
+    assert sum((w[1], w[3]) == force and w[0] == "Damper" for w in written) == 2
+    # and the Damper takes the Vehicle's states first: 2 + 2 transfers more than connections
+    assert len(written) == len(cosim.system.connections) + 4
+
+
+def test_the_default_container_is_the_masters_jacobi_after_its_start(jacobi_container, fmu_dir):
+    # Its pass at exitInitializationMode reads the nested FMUs' initialization-mode outputs (start
+    # values), so the first step differs from the master's (which propagates after initialization);
+    # from then on each step is the master's Jacobi step, and the start disturbance dies out.
+    result = simulate_fmu(str(jacobi_container), stop_time=STOP, output_interval=1e-3)
+    scen, (_, _, cosim, _) = _case_cosim(fmu_dir, overrides=["experiment.warmup=0.0"])
+    recorder = Recorder([(c, v) for _, c, v in OUTPUTS], 1)
+    run_loop(cosim, recorder, round(STOP / scen.experiment.step))
+    mine = recorder.columns()
+    assert result["current"][0] == 0.0 != mine["Controller.current"][0]
+    for out, comp, var in OUTPUTS[:3]:
+        ref = mine[f"{comp}.{var}"]
+        rel = np.abs(result[out] - ref) / np.max(np.abs(ref))
+        assert rel.max() > 1e-3, out
+        assert rel[-100:].max() < 0.25 * rel.max(), out
 
 
 def test_container_passes_fmpy_validate_and_the_fmi2_schema(container):

@@ -35,8 +35,9 @@ BINARY = re.compile(r"(^|/)binaries/[^/]+/[^/]+\.(so|dll|dylib)$")
 
 @pytest.fixture(scope="module")
 def container(native_fmu_dir, tmp_path_factory):
+    # SSD order (sequential-transfer), so that every sample, the first included, is comparable with the master
     return export_container(SCENARIO, CASE, out=tmp_path_factory.mktemp("native-container") / "QuarterCar.fmu",
-                            seed=SEED, fmu_dir=native_fmu_dir)
+                            seed=SEED, fmu_dir=native_fmu_dir, overrides=['experiment.coupling="sequential-transfer"'])
 
 
 @pytest.fixture(scope="module")

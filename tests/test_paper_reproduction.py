@@ -2,14 +2,14 @@
 measured statements of docs/paper-reproduction.md.
 
 Oracles: the paper's Table 4 written out here from REFERENCE.md section 5; the monolithic
-reference ``mrcosim.reference`` (stiff solver) for the fast loop of tools/tune_controllers.py;
+reference ``mrcosim.reference`` (stiff solver) for the pure-Python loop of tools/pure_loop.py (the
+gap study's loop); the scenario file itself for the tuning tool's evaluations (``Product``);
 seed-to-seed scatter measured in the test for every tolerance on a paper number; a frequency-
 domain integral (numpy, written here) for the covariance analysis; the LQ optimum's defining
 property (no linear feedback does better on its own cost) for the bound.
 
-Runtime: the fast loop costs about 0.25 s per 10 s run, the reference about 1.2 s per
-simulated second; the default tests take about 20 s. The co-simulation of the whole
-paper-table4 scenario is marked slow.
+Runtime: one 10 s evaluation through the product (native FMUs, container engine) costs about
+0.4 s, the reference about 1.2 s per simulated second; the default tests take about 30 s.
 """
 from __future__ import annotations
 
@@ -57,13 +57,14 @@ def scenario():
 
 
 @pytest.fixture(scope="module")
-def loop():
-    return tool.Loop()
+def product(native_fmu_dir):
+    """The tuning tool's evaluations: mrcosim.run on the native FMUs, container engine."""
+    return tool.Product(native_fmu_dir)
 
 
 @pytest.fixture(scope="module")
-def passive_runs(loop, scenario):
-    return {s: loop.run(None, s) for s in scenario.experiment.seeds}
+def passive_runs(product, scenario):
+    return {s: product.run(None, s) for s in scenario.experiment.seeds}
 
 
 def tuned(name: str) -> dict:
@@ -132,11 +133,16 @@ def test_tuned_fuzzy_set_is_add_like():
     assert on > 5.0 * off
 
 
-# ------------------------------------------------------------------ the fast loop is the reference
+# ------------------------------------------------------------------ the pure loop of the gap study
 
-def test_fast_loop_of_the_tuning_tool_matches_the_monolithic_reference():
-    # 3 s of the tuned improved fuzzy controller (the most switching of the three) on seed 2
-    ctrl = tuned("improved_fuzzy")
+def test_the_pure_loop_of_the_gap_study_matches_the_monolithic_reference():
+    # 3 s of the improved fuzzy controller (the most switching of the three) on seed 2, with the
+    # factors of its first tuning (tests/golden/models: the set these bounds were measured with). The
+    # re-tuned set sits where one sample's decision flips between two integrators: at t = 2.571 s the
+    # current differs by 7.7 % of its RMS for one sample (RMS difference 1.7e-3 of the acceleration's);
+    # for it the KPIs are compared instead (test_cosimulated_paper_table4_agrees_with_the_pure_loop).
+    pset = load_parameter_set(ROOT / "tests" / "golden" / "models" / "controller-improved-fuzzy-tuned.toml")
+    ctrl = dict(pset.values, variant=pset.variant)
     loop = tool.Loop()
     fast = loop.simulate(ctrl, 2, stop_time=3.0)
     road = dict(load_parameter_set("road-iso8608-class-c").values, seed=2)
@@ -176,17 +182,17 @@ def test_passive_column_matches_the_paper_within_seed_scatter(passive_runs, kpi,
 # ------------------------------------------------------------------ tuned controllers on other roads
 
 @pytest.mark.parametrize("name", sorted(TUNED_SETS), ids=str)
-def test_tuned_controller_beats_passive_on_every_non_tuning_road_of_the_scenario(loop, passive_runs, name):
+def test_tuned_controller_beats_passive_on_every_non_tuning_road_of_the_scenario(product, passive_runs, name):
     for seed, passive in passive_runs.items():
-        k = loop.run(tuned(name), seed)
+        k = product.run(tuned(name), seed)
         assert tool.objective(k, passive) < 1.0, seed
         for kpi in ("rms_body_acceleration_wk", "rms_suspension_deflection", "rms_tyre_deflection"):
             assert k[kpi] < passive[kpi], (seed, kpi)
 
 
-def test_printed_reading_with_default_factors_is_worse_than_passive(loop, passive_runs):
+def test_printed_reading_with_default_factors_is_worse_than_passive(product, passive_runs):
     seed = min(passive_runs)
-    k = loop.run({"variant": "fuzzy"}, seed)
+    k = product.run({"variant": "fuzzy"}, seed)
     assert k["rms_body_acceleration_wk"] > 1.5 * passive_runs[seed]["rms_body_acceleration_wk"]
 
 
@@ -241,15 +247,27 @@ def test_papers_deflection_and_tyre_reductions_together_are_out_of_reach_of_any_
     assert needed_acceleration_squared > (10.0 * base["acc"]) ** 2
 
 
-# ------------------------------------------------------------------ the co-simulation (slow)
+# ------------------------------------------------------------------ the co-simulation
 
-@pytest.mark.slow
-def test_cosimulated_paper_table4_agrees_with_the_fast_loop(fmu_dir, loop):
+@pytest.fixture(scope="module")
+def cosimulated_table4(native_fmu_dir):
     from mrcosim.master.run import run
-    result = run(SCENARIO, fmu_dir=fmu_dir)
+    result = run(SCENARIO, fmu_dir=native_fmu_dir)   # the master engine, as `mrcosim run` does by default
     assert result.complete
+    return result
+
+
+def test_the_tuning_tool_evaluates_exactly_what_paper_table4_runs(cosimulated_table4, product):
     params = {"passive": None, "fuzzy": tuned("fuzzy"), "improved_fuzzy": tuned("improved_fuzzy")}
-    for r in result.runs:
+    for r in cosimulated_table4.runs:
+        k = product.run(params[r.name], r.seed)
+        assert {key: k[key] for key in r.kpis} == r.kpis, r.label
+
+
+def test_cosimulated_paper_table4_agrees_with_the_pure_loop(cosimulated_table4):
+    loop = tool.Loop()
+    params = {"passive": None, "fuzzy": tuned("fuzzy"), "improved_fuzzy": tuned("improved_fuzzy")}
+    for r in cosimulated_table4.runs:
         fast = loop.run(params[r.name], r.seed)
         for kpi in ("rms_body_acceleration", "rms_body_acceleration_wk", "rms_suspension_deflection",
                     "rms_tyre_deflection"):

@@ -1,7 +1,7 @@
 """``mrcosim tune``: the search (grid then bounded Nelder-Mead), tune files, a short tune on the FMUs.
 
-The search is the one tools/tune_controllers.py runs on its fast loop; the
-explicit initial simplex must give scipy's default iterates, else the tool's
+The search is the one tools/tune_controllers.py runs (each candidate one run through the
+product); the explicit initial simplex must give scipy's default iterates, else the tool's
 measured tuning (docs/paper-reproduction.md section 4) would not reproduce.
 """
 from __future__ import annotations

@@ -19,16 +19,24 @@ other in this process:
     the closed loop written by hand in one Python function, on the same
     physics core objects (road of the seed, tanh damper coefficients, the
     project's controller, classical RK4 on scalars, controller sampled every
-    1 ms): ``Loop`` of tools/tune_controllers.py, 4 RK4 sub-steps per 1 ms,
-    its accuracy measured there (``validate``) and here (KPI column).
+    1 ms): ``Loop`` of tools/pure_loop.py, 4 RK4 sub-steps per 1 ms,
+    its accuracy measured in tests/test_paper_reproduction.py and here (KPI column).
 ``libcosim, native FMUs``
     libcosim (libcosimpy) running the case's exported SSP with the native
     FMUs: its own fixed-step algorithm (the master's ``jacobi-transfer``),
     its observer recording the KPI signals; stepping time only.
-``container FMU, native FMUs``
-    fmpy's container FMU (Rust) around the native FMUs, one fmi2DoStep per
-    macro step (the master's ``sequential-transfer``) and one fmi2GetReal of
-    the KPI outputs, by raw ctypes calls.
+``container engine, native FMUs``
+    ``experiment.engine = "container"`` (mrcosim.master.engines): fmpy's
+    container FMU (Rust) around the native FMUs with the master's Jacobi
+    written into its connections, one fmi2DoStep per macro step, the
+    master's recorder reading through the container: the product's fastest
+    engine (its numbers are the master's, bit for bit, tests/test_engines.py).
+``container FMU, SSD order, native FMUs``
+    the container as ``mrcosim export-container`` writes it for the
+    scenario's coupling set to ``sequential-transfer`` (connections in SSD
+    order), stepped by raw ctypes calls with one fmi2GetReal of the KPI
+    outputs: the container without the master's recorder, and the accuracy
+    of the plain transfer order.
 ``C loop``
     the loop as one C program over the native physics
     (``monolithic_c_loop`` of tools/bench_fmus.py: tools/bench_monolith.c,
@@ -76,6 +84,7 @@ import numpy as np  # noqa: E402
 from mrcosim import metrics  # noqa: E402
 from mrcosim.master.converge import loop_config  # noqa: E402
 from mrcosim.master.cosim import CoSimulation, Recorder  # noqa: E402
+from mrcosim.master.engines import ContainerRun  # noqa: E402
 from mrcosim.master.results import TABLE_KPIS, _format  # noqa: E402
 from mrcosim.master.run import fmu_paths, prepare  # noqa: E402
 from mrcosim.master.scenario import load_scenario  # noqa: E402
@@ -282,8 +291,8 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
     c_loop, why = _c_loop_hook()
     if c_loop is None:
         skipped["C loop"] = why
-    import tune_controllers   # the pure Python loop (tools/tune_controllers.py: Loop)
-    pure_loop = tune_controllers.Loop()
+    import pure_loop as pure_loop_module   # the hand-written pure-Python loop (tools/pure_loop.py)
+    pure_loop = pure_loop_module.Loop()
     rows = []
     for case in sc.cases:
         one = copy.copy(sc)
@@ -323,8 +332,14 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
         with tempfile.TemporaryDirectory() as work:
             best("libcosim, native FMUs", lambda: time_libcosim(scenario, case.name, seed, overrides,
                                                                  flavour_dirs["native"], Path(work)))
-            best("container FMU, native FMUs", lambda: time_container(
-                scenario, case.name, seed, overrides, flavour_dirs["native"], Path(work), n, exp.step))
+            best("container FMU, SSD order, native FMUs", lambda: time_container(
+                scenario, case.name, seed, overrides + ['experiment.coupling="sequential-transfer"'],
+                flavour_dirs["native"], Path(work), n, exp.step))
+        best("container engine, native FMUs", lambda: time_master(
+            ContainerRun(CoSimulation(system, fmu_paths(system, flavour_dirs["native"]), params, exp.step,
+                                      coupling=exp.coupling, step_multiples=exp.step_multiples,
+                                      stop_time=exp.stop_time), recorder.variables),
+            Recorder(recorder.variables, exp.record_every), n))
 
         def pure():
             start = time.perf_counter()

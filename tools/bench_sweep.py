@@ -26,7 +26,9 @@ too, and the efficiency is then bounded by what the machine gave us.
 
 ``--tune``: the same skyhook-gain search (grid of 4, bounded Nelder-Mead, 12
 evaluations, 10 s of road seed 1) with ``mrcosim tune``'s engine on 2
-workers and with tools/tune_controllers.py's fast loop in this process.
+workers and with the hand-written pure-Python loop (tools/pure_loop.py, which
+tools/tune_controllers.py evaluated with before it went through the product) in
+this process.
 Nothing is asserted; figures are printed (and written with --json).
 """
 from __future__ import annotations
@@ -117,7 +119,7 @@ def bench_tune() -> dict:
     """The same search with the product's engine (2 workers) and with the tool's fast loop."""
     import math
     import tempfile
-    import tune_controllers as tc
+    import pure_loop
     from mrcosim.sweep.tune import grid_then_nelder_mead, load_tune, objective, tune
     tmp = Path(tempfile.mkdtemp(prefix="bench_tune_"))
     key = "components.Controller.parameters.skyhook.c_sky"
@@ -138,7 +140,7 @@ maxfev = 12
     t = time.perf_counter()
     doc = tune(spec, tmp / "out", workers=2, progress=False, log=lambda m: None)
     product_s = time.perf_counter() - t
-    loop = tc.Loop()
+    loop = pure_loop.Loop()
     t = time.perf_counter()
     passive = loop.run(None, 1, stop_time=10.0)
 

@@ -62,6 +62,10 @@ MULTI_RATE = {       # scenario -> extra step-multiple sets (the single-rate run
 SCENARIO_EDITS = {   # scenario -> component -> parameters added so that short runs see the event
     "bump": {"Road": {"bump.position": 0.1}},
 }
+PINNED_SETS = GOLDEN / "models"
+"""Parameter sets as they were when the golden files were written (the tuned controller sets, re-tuned
+since through the product: tools/tune_controllers.py): a scenario naming one of these runs with the
+pinned copy, so that the golden files keep pinning the arithmetic, not today's tuning."""
 
 
 def build_fmus(out: Path) -> Path:
@@ -110,6 +114,12 @@ def scenario_for(name: str, coupling: str, multiples: dict):
         exp["seeds"] = exp["seeds"][:1]
     for comp, params in SCENARIO_EDITS.get(name, {}).items():
         data.setdefault("components", {}).setdefault(comp, {}).setdefault("parameters", {}).update(params)
+    tables = list(data.get("components", {}).values()) + [c for case in data.get("cases", [])
+                                                          for c in case.get("components", {}).values()]
+    for table in tables:
+        pinned = PINNED_SETS / f"{table.get('parameter_set')}.toml"
+        if pinned.is_file():
+            table["parameter_set"] = str(pinned)
     scenario = load_scenario(data, origin=str(path))
     scenario.record = _all_outputs(scenario.system_path)
     return scenario

@@ -1,10 +1,8 @@
 #!/usr/bin/env python3
 """Sign-convention study, tuning and gap measurements for the fuzzy controllers (Meng & Zhou 2019).
 
-Run from the repository root (``PYTHONPATH=src python tools/tune_controllers.py CMD``):
+Run from the repository root (``.venv/bin/python tools/tune_controllers.py CMD``):
 
-``validate``  the fast loop below against ``mrcosim.reference.simulate_reference``
-              (the stiff-solver monolithic reference) on the tuning seed.
 ``signs``     the four readings of the unstated input sign conventions (velocity
               zs_d - zu_d or zu_d - zs_d, acceleration up- or down-positive),
               for fuzzy and improved fuzzy, at the default factors and at each
@@ -20,35 +18,22 @@ Run from the repository root (``PYTHONPATH=src python tools/tune_controllers.py 
               clipped skyhook), Wk weighting, constant-current sweep.
 ``all``       everything above, in that order.
 
-Fast loop (why and how)
------------------------
-The reference integrates with Radau at rtol 1e-8 and restarts at every road kink:
-about 1.2 s of wall time per simulated second, too slow for a search. This tool
-integrates the SAME closed loop (same physics objects: ``road.make_road`` for the
-road of a seed, the damper's ``coefficients(I)`` for the tanh model, the project's
-``control.make_controller`` for every controller, ``metrics.kpis`` for the KPIs)
-with classical RK4 at a fixed sub-step ``h = period/substeps`` (default 1 ms / 4 =
-0.25 ms). The controller is sampled every ``period`` with a zero-order hold and
-sees the body acceleration computed with the current held just before the
-sample, exactly as in the reference (``mrcosim.reference`` module docstring).
-Stability: the stiffest rate is about 1700 1/s (0.3 A, c0 + alpha*beta = 75
-kN*s/m on the wheel), h*lambda = 0.42, far inside RK4's limit 2.8. Accuracy is
-MEASURED by ``validate`` (KPIs within 3.4e-4 relative of the reference; the
-numbers are in docs/paper-reproduction.md). Cost: about 0.2-0.5 s per 10 s run
-(the reference: 12-19 s).
-
-Why the fast loop stays beside ``mrcosim tune``: the search itself is the
-product's (``mrcosim.sweep.tune.grid_then_nelder_mead``, the same grid order
-and Nelder-Mead iterates as before, so the shipped tuned sets reproduce), but
-one 10 s run through the FMUs costs 11-15 times the fast loop here (measured
-0.52-0.73 s vs 7.9-8.2 s, docs/sweeps.md), more than the 2 cores can make up.
-``mrcosim tune scenarios/sweeps/tune-fuzzy.toml`` runs the same fuzzy search on
-the FMUs. With the native C FMUs (now the default) the product is within 2x:
-tools/bench_sweep.py --tune on an idle machine, skyhook search, 4 s on 2
-workers against 2.3 s for this loop (ratio 1.3, same optimum). Retiring the
-loop from the tuning (evaluating through the product, then re-tuning the
-shipped sets on it) is the open part 4 of issue 9; the loop stays the
-benchmark's pure-Python baseline (tools/bench.py) either way.
+Every candidate is evaluated through the product
+------------------------------------------------
+``Product.run`` is one ``mrcosim.run`` of the candidate on the native FMUs
+(the paper scenario's road, car and damper; Jacobi at 1 ms; engine
+"container", whose numbers are the master's bit for bit): the KPIs a user
+gets from ``mrcosim run``. Measured on this 2-core machine, one 60 s tuning
+record of road seed 1 with the tuned fuzzy set: 0.87 s through the product
+(container engine), 2.2 s through the master with the native FMUs, 2.0 s
+through the hand-written pure-Python loop this tool used to evaluate with
+(now tools/pure_loop.py): the product is 2.3 times faster than the private
+loop, so the loop retired from the tuning (issue 9, part 4). It stays for
+what no FMU models, in ``gaps`` only (marked [pure loop] in its output): a
+road scaled by a factor that is no ISO class, and ideal force laws in place
+of the damper; and as the benchmark's pure-Python yardstick (tools/bench.py).
+The search is the product's too (``mrcosim.sweep.tune.grid_then_nelder_mead``,
+which ``mrcosim tune`` runs on the sweep engine).
 
 TUNING (method, also in models/controller-*.toml provenance)
 ------------------------------------------------------------
@@ -90,153 +75,77 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT / "src") not in sys.path:
     sys.path.insert(0, str(ROOT / "src"))
+if str(ROOT / "tools") not in sys.path:
+    sys.path.insert(0, str(ROOT / "tools"))
+
+from pure_loop import PERIOD, STOP_TIME, TUNING_SEED, WARMUP, Loop  # noqa: E402  (gaps: what no FMU models)
 
 from mrcosim import metrics  # noqa: E402
-from mrcosim.physics import control, damper as damper_module, road as road_module, vehicle  # noqa: E402
 from mrcosim.physics.params import load_parameter_set  # noqa: E402
 from mrcosim.sweep.tune import grid_then_nelder_mead  # noqa: E402
 
-TUNING_SEED = 1
-"""The one road seed the factors are tuned on."""
+# TUNING_SEED = 1 (pure_loop): the one road seed the factors are tuned on.
 EVALUATION_SEEDS = tuple(range(2, 22))
 """Seeds the tuned factors are reported on (never the tuning seed); paper-table4 runs 2..6."""
 
-STOP_TIME = 10.0   # s, the paper's (and paper-table4's) run length
+# STOP_TIME = 10 s (the paper's run length), WARMUP = 1 s, PERIOD = 1 ms (the controller's sampling
+# period and the scenarios' step): pure_loop, shared with the gap study's loop.
 TUNING_STOP_TIME = 60.0   # s, length of the tuning record of TUNING_SEED (see TUNING in the docstring)
-WARMUP = 1.0       # s
-PERIOD = 1e-3      # s, controller sampling period (the scenarios' communication step)
 
 
-# ------------------------------------------------------------------ fast closed loop
+# ------------------------------------------------------------------ evaluation through the product
 
-class Loop:
-    """Quarter car + tanh MR damper (reading A unless overridden) on an ISO 8608 road, RK4 fixed step."""
+RECORD = ("Vehicle.body_acceleration", "Vehicle.suspension_deflection", "Vehicle.tyre_deflection",
+          "Controller.current")
 
-    def __init__(self, damper_set: str = "damper-tanh-reading-a", damper_overrides: dict | None = None,
-                 vehicle_set: str = "vehicle-quarter-car-meng-zhou-2019"):
-        params = dict(load_parameter_set(damper_set).values)
-        params.update(damper_overrides or {})
-        if params.get(damper_module.LAG_KEY, 0.0):
-            raise ValueError("the fast loop models the lag-free tanh damper only")
-        self.damper = damper_module.make_damper("tanh", params)
-        self.car = vehicle.QuarterCarParameters.from_dict(load_parameter_set(vehicle_set).values)
-        self._coeff_cache: dict[float, tuple] = {}
 
-    def coefficients(self, current: float) -> tuple:
-        c = self._coeff_cache.get(current)
-        if c is None:
-            d = self.damper.coefficients(current)
-            c = (d["c0"], d["k0"], d["alpha"], d["nu"], d["beta"], d["f0"])
-            if len(self._coeff_cache) < 4096:
-                self._coeff_cache[current] = c
-        return c
+class Product:
+    """KPIs of one controller on one road, through the product: ``mrcosim.run`` of the paper scenario's
+    system (class C road of the seed at 50 km/h, the quarter car, the tanh damper reading A, the
+    controller's parameters as the one case) on the native FMUs, Jacobi at the controller period,
+    engine "container" (the master's numbers at a quarter of its cost, docs/convergence.md section 8).
 
-    def road_heights(self, seed: int, n: int, h: float, scale: float = 1.0, road_set="road-iso8608-class-c"):
-        """zr at t = j*h/2, j = 0..2n (the RK4 stage times), m."""
-        params = dict(load_parameter_set(road_set).values)
-        params["seed"] = seed
-        road = road_module.make_road(None, params)
-        half = 0.5 * h
-        return [scale * road.height_at(j * half) for j in range(2 * n + 1)]
+    ``run(controller, seed, stop_time=...)`` has the interface of the pure loop's (tools/pure_loop.py)
+    so that the studies below take either; the KPIs are ``mrcosim.metrics.kpis`` of the run, as
+    ``mrcosim run`` reports them, plus the mean current after the warm-up."""
 
-    def simulate(self, controller: dict | None = None, seed: int = TUNING_SEED, *, stop_time: float = STOP_TIME,
-                 period: float = PERIOD, substeps: int = 4, road_scale: float = 1.0,
-                 force_law=None, road_set: str = "road-iso8608-class-c") -> dict[str, np.ndarray]:
-        """Time histories on the grid k*period (right limits, as the reference records them).
+    def __init__(self, fmu_dir=None, engine: str = "container"):
+        from mrcosim.build import all_specs, build_all, kind_dir
+        self.fmu_dir = Path(fmu_dir) if fmu_dir else kind_dir("native")
+        if not all((self.fmu_dir / f"{n}.fmu").is_file() for n in all_specs()):
+            build_all(self.fmu_dir, kind="native")
+        self.engine = engine
+        self.runs = 0
+        self.wall_time = 0.0
 
-        controller: controller parameters incl. "variant" (None: passive 0 A).
-        force_law: optional callable (f_damper, zs_d, zu_d, x, v) -> suspension force (N)
-            that replaces the damper force f_damper (N, the tanh damper at the controller's
-            current): an ideal device for the bounds of ``gaps``. None: the damper itself.
-        road_scale: the road height multiplied by this factor (same seed): a road whose
-            Gq(n0) is road_scale^2 times the class value.
-        """
-        ctrl = control.make_controller(**_split(controller or {"variant": "passive"}))
-        n_samples = int(round(stop_time / period))
-        h = period / substeps
-        zr = self.road_heights(seed, n_samples * substeps, h, road_scale, road_set)
-        p = self.car
-        ms, mu, ks, kt = p.ms, p.mu, p.ks, p.kt
-        eps = self.damper._eps
-        tanh = math.tanh
-        zs = vs = zu = vu = 0.0
-        held = 0.0
-        out = {k: np.empty(n_samples + 1) for k in ("time", "body_acceleration", "suspension_deflection",
-                                                     "tyre_deflection", "current", "damper_force",
-                                                     "body_velocity", "suspension_velocity")}
-        law = force_law
+    def scenario(self, controller: dict | None, seed: int, stop_time: float, period: float = PERIOD) -> dict:
+        """The scenario of one evaluation, as data (what ``mrcosim run`` would read from a TOML file)."""
+        return {
+            "scenario": {"name": "tune-controllers", "system": "quarter-car",
+                         "description": "one candidate of tools/tune_controllers.py on one road"},
+            "experiment": {"stop_time": stop_time, "step": period, "output_interval": period,
+                           "warmup": WARMUP, "seeds": [seed], "engine": self.engine},
+            "components": {"Road": {"parameter_set": "road-iso8608-class-c"},
+                           "Vehicle": {"parameter_set": "vehicle-quarter-car-meng-zhou-2019"},
+                           "Damper": {"parameter_set": "damper-tanh-reading-a"}},
+            "cases": [{"name": "candidate",
+                       "components": {"Controller": {"parameters": dict(controller or {"variant": "passive"})}}}],
+            "record": list(RECORD)}
 
-        def force(c, x, v, vs_, vu_):
-            c0, k0, alpha, nu, beta, f0 = c
-            sx = tanh(x / eps) if eps > 0.0 else (1.0 if x > 0 else (-1.0 if x < 0 else 0.0))
-            f = c0 * v + k0 * x + alpha * tanh(beta * (v + nu * sx)) + f0
-            return f if law is None else law(f, vs_, vu_, x, v)
-
-        Inputs = control.ControllerInputs
-        for k in range(n_samples + 1):
-            x, v = zs - zu, vs - vu
-            c_prev = self.coefficients(held)
-            acc_left = -(ks * x + force(c_prev, x, v, vs, vu)) / ms
-            held = ctrl.current(Inputs(acc_left, vs, vu, x, v))
-            c = self.coefficients(held)
-            f = force(c, x, v, vs, vu)
-            j0 = 2 * k * substeps
-            out["time"][k] = k * period
-            out["body_acceleration"][k] = -(ks * x + f) / ms
-            out["suspension_deflection"][k] = x
-            out["tyre_deflection"][k] = zu - zr[j0]
-            out["current"][k] = held
-            out["damper_force"][k] = f
-            out["body_velocity"][k] = vs
-            out["suspension_velocity"][k] = v
-            if k == n_samples:
-                break
-            for m in range(substeps):
-                j = j0 + 2 * m
-                r0, r1, r2 = zr[j], zr[j + 1], zr[j + 2]
-                # stage 1
-                x1 = zs - zu
-                fs = ks * x1 + force(c, x1, vs - vu, vs, vu)
-                a1s, a1u = -fs / ms, (fs - kt * (zu - r0)) / mu
-                # stage 2
-                zs2, vs2, zu2, vu2 = zs + 0.5 * h * vs, vs + 0.5 * h * a1s, zu + 0.5 * h * vu, vu + 0.5 * h * a1u
-                x2 = zs2 - zu2
-                fs = ks * x2 + force(c, x2, vs2 - vu2, vs2, vu2)
-                a2s, a2u = -fs / ms, (fs - kt * (zu2 - r1)) / mu
-                # stage 3
-                zs3, vs3, zu3, vu3 = zs + 0.5 * h * vs2, vs + 0.5 * h * a2s, zu + 0.5 * h * vu2, vu + 0.5 * h * a2u
-                x3 = zs3 - zu3
-                fs = ks * x3 + force(c, x3, vs3 - vu3, vs3, vu3)
-                a3s, a3u = -fs / ms, (fs - kt * (zu3 - r1)) / mu
-                # stage 4
-                zs4, vs4, zu4, vu4 = zs + h * vs3, vs + h * a3s, zu + h * vu3, vu + h * a3u
-                x4 = zs4 - zu4
-                fs = ks * x4 + force(c, x4, vs4 - vu4, vs4, vu4)
-                a4s, a4u = -fs / ms, (fs - kt * (zu4 - r2)) / mu
-                s6 = h / 6.0
-                zs, vs, zu, vu = (zs + s6 * (vs + 2 * vs2 + 2 * vs3 + vs4),
-                                  vs + s6 * (a1s + 2 * a2s + 2 * a3s + a4s),
-                                  zu + s6 * (vu + 2 * vu2 + 2 * vu3 + vu4),
-                                  vu + s6 * (a1u + 2 * a2u + 2 * a3u + a4u))
-            if not (math.isfinite(zs) and math.isfinite(zu)):
-                raise RuntimeError(f"fast loop diverged at t = {k * period} s with current {held} A")
-        return out
-
-    def kpis(self, columns: dict, warmup: float = WARMUP) -> dict[str, float]:
-        p = self.car
-        k = metrics.kpis(columns["time"], columns, warmup=warmup, kt=p.kt, static_load=p.static_tyre_load)
-        keep = columns["time"] >= warmup
-        k["mean_current"] = float(np.mean(columns["current"][keep]))
+    def run(self, controller: dict | None = None, seed: int = TUNING_SEED, *, stop_time: float = STOP_TIME,
+            period: float = PERIOD) -> dict[str, float]:
+        from mrcosim.master.run import run
+        start = time.perf_counter()
+        result = run(self.scenario(controller, seed, stop_time, period), fmu_dir=self.fmu_dir)
+        self.wall_time += time.perf_counter() - start
+        self.runs += 1
+        r = result.runs[0]
+        if not r.complete or not r.kpis:
+            raise RuntimeError(f"controller {controller} on road seed {seed}: {r.error or 'no KPIs'}")
+        k = dict(r.kpis)
+        keep = r.columns["time"] >= WARMUP
+        k["mean_current"] = float(np.mean(r.columns["Controller.current"][keep]))
         return k
-
-    def run(self, controller: dict | None = None, seed: int = TUNING_SEED, **kw) -> dict[str, float]:
-        return self.kpis(self.simulate(controller, seed, **kw))
-
-
-def _split(params: dict) -> dict:
-    params = dict(params)
-    variant = params.pop("variant")
-    return {"variant": variant, "params": params}
 
 
 # ------------------------------------------------------------------ objective
@@ -262,7 +171,7 @@ def fmt(k: dict) -> str:
 class Counter:
     """Objective on the tuning seed, with an evaluation count and a cache (the search is deterministic)."""
 
-    def __init__(self, loop: Loop, seed: int = TUNING_SEED, stop_time: float = TUNING_STOP_TIME):
+    def __init__(self, loop: "Product", seed: int = TUNING_SEED, stop_time: float = TUNING_STOP_TIME):
         self.loop, self.seed, self.stop_time = loop, seed, stop_time
         self.passive = loop.run(None, seed, stop_time=stop_time)
         self.calls = 0
@@ -364,10 +273,8 @@ def _log_bounds(grid: dict, n: int) -> list[tuple[float, float]]:
 
 
 def _search(f: Counter, cands: list[dict], encode, decode, bounds, log, label: str):
-    """The product's search (mrcosim.sweep.tune.grid_then_nelder_mead) on this tool's fast loop.
-
-    Same grid minimum (first on ties) and the same Nelder-Mead iterates as
-    scipy's default start: ``mrcosim tune`` runs this search on the FMUs."""
+    """The product's search (mrcosim.sweep.tune.grid_then_nelder_mead; ``mrcosim tune`` runs it too),
+    each candidate one run through the product (``Product``)."""
     res = grid_then_nelder_mead(lambda batch: [f(c) for c in batch], cands, encode, decode, bounds,
                                 dict(NM_OPTIONS))
     log(f"   {label} grid ({len(cands)} points): best J {res.grid_value:.5f}; Nelder-Mead: {res.nm_evaluations} "
@@ -435,7 +342,7 @@ def stats(values) -> tuple[float, float]:
     return float(a.mean()), float(a.std(ddof=1)) if a.size > 1 else 0.0
 
 
-def evaluate(loop: Loop, cases: dict, seeds=EVALUATION_SEEDS, log=print, label="") -> dict:
+def evaluate(loop: "Product", cases: dict, seeds=EVALUATION_SEEDS, log=print, label="") -> dict:
     excluded = "tuning seed excluded" if TUNING_SEED not in seeds else "INCLUDES the tuning seed"
     log(f"\n== 3. evaluation{label} on seeds {seeds[0]}..{seeds[-1]} ({len(seeds)} roads, {excluded}): "
         f"mean ± std over seeds; reductions vs passive per road, then averaged")
@@ -566,14 +473,18 @@ class LinearQuarterCar:
         return out
 
 
-def gaps(loop: Loop, tuned: dict, seeds=EVALUATION_SEEDS[:5], log=print) -> dict:
+def gaps(product: "Product", pure: Loop, tuned: dict, seeds=EVALUATION_SEEDS[:5], log=print) -> dict:
+    """The measurements behind docs/paper-reproduction.md section 7. Through the product, except what
+    no FMU models: a road scaled by a factor that is no ISO class (a) and the ideal force laws of (b),
+    which run on the pure loop (tools/pure_loop.py; within 1e-3 % of the reference, tools/bench.py)."""
     res: dict = {}
     lin = LinearQuarterCar()
     log(f"\n== 4. gap measurements (simulations on seeds {seeds[0]}..{seeds[-1]}; linear analysis: stationary "
-        f"covariance, ensemble values)")
+        f"covariance, ensemble values; [pure loop] marks the rows no FMU can run)")
 
     def over_seeds(params=None, **kw):
-        runs = [loop.run(params, s, **kw) for s in seeds]
+        kw = {k: v for k, v in kw.items() if v is not None}   # a road scale or a force law: no FMU has it
+        runs = [pure.run(params, s, **kw) if kw else product.run(params, s) for s in seeds]
         return {k: stats([r[k] for r in runs]) for k in KEYS}
 
     def line(label, row):
@@ -583,7 +494,7 @@ def gaps(loop: Loop, tuned: dict, seeds=EVALUATION_SEEDS[:5], log=print) -> dict
             f"tyre {1e3 * row['rms_tyre_deflection'][0]:.2f} ± {1e3 * row['rms_tyre_deflection'][1]:.2f} mm")
 
     # (a) noise scaling
-    log("-- (a) road noise scaling, passive 0 A (paper: Wk? 1.0837 m/s2, defl 10.0 mm, tyre 4.2 mm)")
+    log("-- (a) road noise scaling, passive 0 A (paper: Wk? 1.0837 m/s2, defl 10.0 mm, tyre 4.2 mm) [pure loop]")
     res["noise"] = {}
     for label, scale in (("correct one-sided N(0, 1/(2 dt))", 1.0), ("N(0, 1/dt) error (x sqrt 2)", math.sqrt(2)),
                          ("n0 gain dropped (x10)", 10.0)):
@@ -597,7 +508,7 @@ def gaps(loop: Loop, tuned: dict, seeds=EVALUATION_SEEDS[:5], log=print) -> dict
         for name in ("fuzzy", "improved_fuzzy"):
             params = {k: (v / scale if k.endswith(("k_velocity", "k_acceleration")) else v)
                       for k, v in tuned[name].items()}
-            red = {k: stats([1 - loop.run(params, s, road_scale=scale)[k] / loop.run(None, s, road_scale=scale)[k]
+            red = {k: stats([1 - pure.run(params, s, road_scale=scale)[k] / pure.run(None, s, road_scale=scale)[k]
                              for s in seeds]) for k in ("rms_body_acceleration_wk", "rms_body_acceleration")}
             res["noise_reductions"][f"x{scale:.4g} {name}"] = red
             log(f"     x{scale:.3g} {name:15s} Wk reduction {100 * red['rms_body_acceleration_wk'][0]:.1f} ± "
@@ -654,7 +565,7 @@ def gaps(loop: Loop, tuned: dict, seeds=EVALUATION_SEEDS[:5], log=print) -> dict
     for label, (params, law) in devices.items():
         row = over_seeds(params, force_law=law)
         res["devices"][label] = row
-        line(label, row)
+        line(label + (" [pure loop]" if law is not None else ""), row)
     log("-- (b) bounds for ANY causal controller (linear-quadratic-Gaussian optimum, full state incl. road height;"
         " ratios to the linear passive c = 1700 N*s/m)")
     # For every weight q, any controller satisfies E[a^2] >= J*(q) - q_d*E[d^2] - q_t*E[t^2], so one
@@ -726,15 +637,16 @@ def load_tuned() -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("command", choices=("validate", "signs", "tune", "evaluate", "gaps", "all"))
+    ap.add_argument("command", choices=("signs", "tune", "evaluate", "gaps", "all"))
     ap.add_argument("--json", type=Path, help="write the results as JSON here")
+    ap.add_argument("--fmu-dir", type=Path, help="native FMUs (default build/fmus/native, built when missing)")
+    ap.add_argument("--engine", choices=("container", "master"), default="container",
+                    help="the co-simulation engine of every evaluation (default container: the same numbers)")
     args = ap.parse_args(argv)
     t0 = time.perf_counter()
-    loop = Loop()
+    product = Product(args.fmu_dir, args.engine)
     results: dict = {}
-    f = Counter(loop)
-    if args.command in ("validate", "all"):
-        results["validate"] = validate(loop)
+    f = Counter(product)
     if args.command in ("signs", "all"):
         results["signs"] = sign_study(f)
     tuned = None
@@ -754,39 +666,16 @@ def main(argv=None) -> int:
                  "fuzzy tuned": shipped["fuzzy"], "improved fuzzy tuned": shipped["improved_fuzzy"],
                  "passive 0.3 A": {"variant": "passive", "passive.current": 0.3}, **classic_cases()}
         if args.command in ("evaluate", "all"):
-            results["evaluate"] = evaluate(loop, cases)
-            results["evaluate_tuning_seed"] = evaluate(loop, cases, seeds=(TUNING_SEED,),
+            results["evaluate"] = evaluate(product, cases)
+            results["evaluate_tuning_seed"] = evaluate(product, cases, seeds=(TUNING_SEED,),
                                                        label=" (tuning seed, for reference)")
         if args.command in ("gaps", "all"):
-            results["gaps"] = gaps(loop, shipped)
-    print(f"\ntotal {time.perf_counter() - t0:.0f} s")
+            results["gaps"] = gaps(product, Loop(), shipped)
+    print(f"\n{product.runs} runs through the product ({product.engine} engine, native FMUs) in "
+          f"{product.wall_time:.0f} s; total {time.perf_counter() - t0:.0f} s")
     if args.json:
         args.json.write_text(json.dumps(results, indent=1, default=str) + "\n")
     return 0
-
-
-def validate(loop: Loop, seed: int = TUNING_SEED, log=print) -> dict:
-    """Fast loop vs mrcosim.reference (Radau, rtol 1e-8) on the tuning road: relative KPI differences."""
-    from mrcosim.reference import LoopConfig, simulate_reference
-    log(f"\n== 0. fast loop vs the monolithic reference, seed {seed}, 10 s")
-    road = dict(load_parameter_set("road-iso8608-class-c").values, seed=seed)
-    damper = dict(load_parameter_set("damper-tanh-reading-a").values, variant="tanh")
-    out = {}
-    shipped = load_tuned()
-    for name, ctrl in (("passive", {"variant": "passive"}), ("fuzzy default", {"variant": "fuzzy"}),
-                       ("improved default", {"variant": "improved_fuzzy"}), ("fuzzy tuned", shipped["fuzzy"]),
-                       ("improved tuned", shipped["improved_fuzzy"])):
-        t = time.perf_counter()
-        fast = loop.run(ctrl, seed)
-        t_fast = time.perf_counter() - t
-        t = time.perf_counter()
-        ref = loop.kpis(simulate_reference(LoopConfig(road=road, damper=damper, controller=ctrl), STOP_TIME, PERIOD))
-        t_ref = time.perf_counter() - t
-        rel = {k: (fast[k] - ref[k]) / ref[k] for k in KEYS}
-        out[name] = {"relative_difference": rel, "fast_s": t_fast, "reference_s": t_ref}
-        log(f"   {name:18s} fast {t_fast:.2f} s, reference {t_ref:.1f} s; relative KPI differences "
-            + ", ".join(f"{k.replace('rms_', '')} {v:+.1e}" for k, v in rel.items()))
-    return out
 
 
 if __name__ == "__main__":

@@ -40,9 +40,26 @@ FMU with a fixed step (the container's ``fixedStepSize``, here the
 scenario's step), then transfers the connections one by one in file order,
 so a direct-feedthrough output read late in the pass already reflects inputs
 set earlier in it; the nested FMUs get the communication points t0 + k*h.
-``mrcosim.master`` with
-``coupling = "sequential-transfer"`` does exactly this, so the container
-reproduces our master value for value (``tests/test_exchange.py``).
+
+The file's connection list is therefore a program: ``transfer_order`` writes
+the scenario's coupling into it.
+
+* ``coupling = "sequential-transfer"``: the SSD's connections in SSD order;
+  the container then reproduces ``mrcosim.master``'s sequential-transfer
+  value for value, from the first step on (``tests/test_exchange.py``).
+* ``coupling = "jacobi"`` (the default): the master's Jacobi propagate
+  (``mrcosim.master.cosim``, call order 3a) flattened to one connection per
+  value, in the master's order, a connection appearing again where the
+  master sets an input twice (the loop break: 16 transfers for the 12
+  connections of the quarter car). The pass after each step is then the
+  master's propagate at t_k+1, so every step after the first is the
+  master's Jacobi step. The first step is not: the container's pass at
+  exitInitializationMode reads the nested FMUs' initialization-mode outputs
+  (their start values), so the first step sees, say, the Controller's
+  current 0 A and the Damper's force at rest. ``mrcosim.master.engines``
+  (``engine = "container"``) also exposes every connected input and output
+  and repeats the pass once after exitInitializationMode; that container is
+  the master's Jacobi bit for bit (``tests/test_engines.py``).
 
 The container's communication step must be a multiple of the fixed step.
 
@@ -127,8 +144,32 @@ def _fmt(var, value) -> str:
     return str(int(value)) if var.type == "Integer" else str(value)
 
 
-def _variables(cosim, case_values: dict) -> list[dict]:
-    """Container variables in value-reference order (1...): parameters, then outputs."""
+def transfer_order(cosim) -> list[tuple]:
+    """The container's connection list for the run's coupling (module docstring): one
+    (source slave, output name, destination slave, input name) per transfer, in order."""
+    coupling = cosim.coupling
+    if coupling not in ("jacobi", "sequential-transfer"):
+        raise ContainerError(f"coupling '{coupling}' cannot be written into the container; it does "
+                             f"'jacobi' or 'sequential-transfer'")
+    multiples = sorted(n for n, s in cosim.slaves.items() if s.step_multiple != 1)
+    if multiples:
+        raise ContainerError(f"the container is single-rate: step multiple of {', '.join(multiples)} is not 1")
+    for conn in cosim.system.connections:
+        if conn.factor is not None or conn.offset is not None:
+            raise ContainerError(f"connection {conn}: the container FMU has no linear transformations")
+    if coupling == "sequential-transfer":
+        return [(cosim.slaves[c.start_element], c.start_connector, cosim.slaves[c.end_element], c.end_connector)
+                for c in cosim.system.connections]
+    from ..master.cosim import _naive
+    propagate, _, _ = _naive(cosim, 0)   # the calls as the coupling defines them, one get/set pair per link
+    return [(slot.slave, slot.name, call.slave, name)
+            for call in propagate if call.kind == "setReal" for _, name, slot, _ in call.inputs]
+
+
+def _variables(cosim, case_values: dict, ports: bool = False) -> list[dict]:
+    """Container variables in value-reference order (1...): parameters, then outputs (the loop's
+    OUTPUTS under their short names). ``ports``: instead of OUTPUTS, every input and output of every
+    nested FMU, named ``Component.variable`` (the engine's container, mrcosim.master.engines)."""
     out = []
     for comp in ("Road", "Vehicle", "Damper", "Controller"):
         if comp not in cosim.slaves:
@@ -143,6 +184,16 @@ def _variables(cosim, case_values: dict) -> list[dict]:
             out.append({"name": f"{comp}.{name}", "causality": "parameter", "component": comp, "var": var,
                         "start": _fmt(var, values.get(name, var.start)),
                         "description": f"{comp}: {var.description}"})
+    if ports:
+        for causality in ("input", "output"):
+            for comp, slave in cosim.slaves.items():
+                for var in slave.md.modelVariables:
+                    if var.causality == causality and var.type == "Real":
+                        given = case_values.get(comp, {}).get(var.name, var.start)
+                        start = _fmt(var, given) if causality == "input" else None
+                        out.append({"name": f"{comp}.{var.name}", "causality": causality, "component": comp,
+                                    "var": var, "start": start, "description": f"{comp}: {var.description}"})
+        return out
     for name, comp, vname in OUTPUTS:
         var = cosim.slaves[comp].variable(vname, "container output")
         out.append({"name": name, "causality": "output", "component": comp, "var": var, "start": None,
@@ -180,6 +231,8 @@ def _model_description(variables: list[dict], guid: str, step: float, stop: floa
                  "causality": v["causality"]}
         if v["causality"] == "parameter":
             attrs.update(variability="fixed", initial="exact")
+        elif v["causality"] == "input":
+            attrs.update(variability="continuous")
         else:
             attrs.update(variability="continuous", initial="calculated")
             outputs.append(vr + 1)   # ModelStructure index: 1-based position in ModelVariables
@@ -214,11 +267,8 @@ def _configuration(cosim, variables: list[dict], guid: str, step: float) -> byte
             entry["start"] = [v["start"]]
         variables_json.append(entry)
     connections = []
-    for conn in cosim.system.connections:
-        if conn.factor is not None:
-            raise ContainerError(f"connection {conn}: the container FMU has no linear transformations")
-        src, dst = cosim.slaves[conn.start_element], cosim.slaves[conn.end_element]
-        out, inp = src.var[conn.start_connector], dst.var[conn.end_connector]
+    for src, out_name, dst, in_name in transfer_order(cosim):
+        out, inp = src.var[out_name], dst.var[in_name]
         connections.append({"variableType": _JSON_TYPES[out.type], "srcComponent": names.index(src.name),
                             "dstComponent": names.index(dst.name), "srcValueReferences": [out.valueReference],
                             "dstValueReferences": [inp.valueReference], "size": 1})
@@ -243,7 +293,19 @@ def export_container(scenario, case: str, *, out, seed: int | None = None, fmu_d
         _, _, cosim, _ = _pick_plan(plans, case, seed)
     except ValueError as exc:
         raise ContainerError(str(exc)) from None
-    variables = _variables(cosim, cosim.parameters)
+    description = (f"Quarter-car loop (Road, Vehicle, Damper, Controller) of scenario '{scen.name}', "
+                   f"case '{case}', in fmpy's container FMU ({cosim.coupling} coupling)")
+    return write_container(cosim, out, step=scen.experiment.step, stop=scen.experiment.stop_time,
+                           description=description)
+
+
+def write_container(cosim, out, *, step: float, stop: float, description: str, ports: bool = False,
+                    unpacked: bool = False) -> Path:
+    """The container FMU of one prepared run (``mrcosim.master.run.prepare``): its FMUs, its parameter
+    values, its coupling as the connection list (``transfer_order``); ``ports``: see ``_variables``.
+    ``unpacked``: ``out`` is a new folder holding the FMU's files, as an importer unpacks them (the
+    engine's container: no compression, no extraction, for a run of a few seconds)."""
+    variables = _variables(cosim, cosim.parameters, ports)
     files: dict[str, bytes] = _binaries()
     for name, slave in cosim.slaves.items():
         with zipfile.ZipFile(slave.path) as zf:
@@ -252,20 +314,24 @@ def export_container(scenario, case: str, *, out, seed: int | None = None, fmu_d
                     files[f"resources/{name}/{item}"] = zf.read(item)
     # a Python-flavour FMU needs its CPython (needsExecutionTool="true"); the container needs what they need
     needs_tool = any(slave.md.coSimulation.needsExecutionTool for slave in cosim.slaves.values())
-    description = (f"Quarter-car loop (Road, Vehicle, Damper, Controller) of scenario '{scen.name}', "
-                   f"case '{case}', in fmpy's container FMU")
     digest = hashlib.sha256(_model_description(variables, "0" * 8 + "-0000-0000-0000-" + "0" * 12,
-                                               scen.experiment.step, scen.experiment.stop_time, description,
-                                               needs_tool))
+                                               step, stop, description, needs_tool))
     for name in sorted(files):
         digest.update(name.encode() + hashlib.sha256(files[name]).digest())
     # the configuration carries the GUID: hash it without, then write it with
-    digest.update(_configuration(cosim, variables, "", scen.experiment.step))
+    digest.update(_configuration(cosim, variables, "", step))
     guid = str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
-    files["resources/container.json"] = _configuration(cosim, variables, guid, scen.experiment.step)
-    files["modelDescription.xml"] = _model_description(variables, guid, scen.experiment.step,
-                                                       scen.experiment.stop_time, description, needs_tool)
+    files["resources/container.json"] = _configuration(cosim, variables, guid, step)
+    files["modelDescription.xml"] = _model_description(variables, guid, step, stop, description, needs_tool)
     out = Path(out)
+    if unpacked:
+        for name, data in files.items():
+            target = out / name
+            target.parent.mkdir(parents=True, exist_ok=True)
+            target.write_bytes(data)
+            if name.startswith("binaries/") or "/binaries/" in name:
+                target.chmod(0o755)
+        return out
     out.parent.mkdir(parents=True, exist_ok=True)
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:

@@ -89,6 +89,8 @@ def step_overrides(args) -> list[str]:
     """--set, then --stop-time and --step as overrides. --step also sets the output interval to the step,
     unless a --set gives experiment.output_interval explicitly (that one is kept)."""
     overrides = list(args.set or [])
+    if getattr(args, "engine", None):
+        overrides.append(f'experiment.engine="{args.engine}"')
     explicit_interval = any(item.split("=", 1)[0].strip() == "experiment.output_interval" for item in overrides)
     if args.stop_time is not None:
         overrides.append(f"experiment.stop_time={args.stop_time!r}")
@@ -160,6 +162,10 @@ def register(sub) -> None:
     p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus/native, built when missing)")
     p.add_argument("--print-plan", action="store_true",
                    help="print the FMI calls of each macro step (order, value references) and exit")
+    from .scenario import ENGINES
+    p.add_argument("--engine", choices=ENGINES,
+                   help="override experiment.engine: 'container' runs the same coupling inside fmpy's container "
+                        "FMU, same numbers at a quarter of the cost (docs/convergence.md, section 8)")
     from ..sweep.cli import add_jobs_argument
     add_jobs_argument(p)
     p.set_defaults(func=cmd_run)

@@ -179,7 +179,8 @@ class Slave:
     logged: int = 0     # messages received so far (``messages`` keeps the last 50)
 
     def load(self):
-        if not self.path.is_file():
+        """Read the model description of ``path``: an FMU file, or an FMU's unpacked folder."""
+        if not self.path.exists():
             raise ConfigurationError(f"component '{self.name}': FMU file {self.path} not found "
                                      f"(build the FMUs with `mrcosim build`)")
         try:
@@ -203,12 +204,12 @@ class Slave:
         self.logged += 1
         del self.messages[:-50]
 
-    def instantiate(self, start_time: float, stop_time: float):
-        self.unzipdir = extract(str(self.path))
+    def instantiate(self, start_time: float, stop_time: float, logging_on: bool = True):
+        self.unzipdir = str(self.path) if self.path.is_dir() else extract(str(self.path))
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
         _LOG_ROUTES[self.name] = self
-        self.call("instantiate", None, lambda: self.fmu.instantiate(callbacks=_callbacks(), loggingOn=True))
+        self.call("instantiate", None, lambda: self.fmu.instantiate(callbacks=_callbacks(), loggingOn=logging_on))
         self.call("setupExperiment", start_time,
                   lambda: self.fmu.setupExperiment(startTime=start_time, stopTime=stop_time))
 
@@ -264,7 +265,7 @@ class Slave:
                 except Exception:  # already failed; freeing what can be freed is all that is left
                     pass
             self.fmu = None
-        if self.unzipdir is not None:
+        if self.unzipdir is not None and self.unzipdir != str(self.path):
             # fmpy's extract() makes one folder per instance (about 1.1 MB for ours) and never removes it;
             # the FMU's libraries stay mapped, so on Linux the folder can go while they are loaded.
             shutil.rmtree(self.unzipdir, ignore_errors=True)
@@ -636,6 +637,14 @@ class CoSimulation:
             value = self._checked(dst, dvr[0], value, src)
             dst.call("setReal", self.time, lambda: dst.fmu.setReal(dvr, [value]))
 
+    def reader(self, component: str, names: list[str], values) -> tuple:
+        """One getReal of ``names`` of ``component`` into ``values`` for an observer: (function, instance,
+        value references, count, values, the Slave whose log explains a failure)."""
+        slave = self.slaves[component]
+        n = len(names)
+        return (_untyped(slave.fmu, "fmi2GetReal"), c_void_p(slave.fmu.component),
+                (c_uint * n)(*(slave.vr[name] for name in names)), c_size_t(n), values, slave)
+
     def get(self, component: str, names: list[str]) -> list[float]:
         slave = self.slaves[component]
         vrs = [slave.variable(n, "recorder").valueReference for n in names]
@@ -986,12 +995,9 @@ class Recorder:
         self._sample = np.frombuffer(sample, dtype=np.float64)[:len(self.variables)]
         calls, offset = [], 0
         for comp, names in self._groups:
-            slave = cosim.slaves[comp]
             n = len(names)
             values = (c_double * n).from_buffer(sample, 8 * offset)
-            vrs = (c_uint * n)(*(slave.vr[name] for name in names))
-            calls.append((_untyped(slave.fmu, "fmi2GetReal"), c_void_p(slave.fmu.component), vrs, c_size_t(n),
-                          values, slave))
+            calls.append(cosim.reader(comp, names, values))
             offset += n
         self._calls = tuple(calls)
         self._bound_to = cosim

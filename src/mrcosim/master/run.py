@@ -32,6 +32,7 @@ from .. import metrics
 from ..build import DEFAULT_OUT, all_specs, build_all
 from ..physics.limits import INT32_MAX, INT32_MIN
 from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
+from .engines import ContainerRun
 from .bindings import beneath, parameter_bindings
 from .plausibility import checked_recorder
 from .scenario import SET_MARKER, Scenario, Value, load_scenario
@@ -226,6 +227,11 @@ def prepare(scenario: Scenario, fmu_dir=None):
             cosim = CoSimulation(system, paths, {}, exp.step, coupling=exp.coupling,
                                  step_multiples=exp.step_multiples, stop_time=exp.stop_time)
             cosim.parameters = resolve_parameters(cosim, params, case.name)
+            if exp.engine == "container":   # the same run inside fmpy's container FMU (master/engines.py)
+                try:
+                    cosim = ContainerRun(cosim, record)
+                except ConfigurationError as exc:
+                    raise ConfigurationError(f"{scenario.path}: experiment.engine: {exc}") from None
             recorder = Recorder(record, exp.record_every)
             if exp.check_plausibility:
                 recorder = checked_recorder(recorder)   # divergence detection: master/plausibility.py

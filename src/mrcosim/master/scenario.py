@@ -19,6 +19,8 @@ component, the experiment and one or more cases::
     seeds = [1, 2, 3]             # optional: every case once per Road.seed
     check_plausibility = true     # default: stop a run whose signals leave the bounds declared with the
                                   # ports as diverged (mrcosim.spec, master/plausibility.py)
+    engine = "master"             # default; or "container": the same coupling inside fmpy's container FMU,
+                                  # same numbers, a quarter of the cost (master/engines.py)
     [experiment.step_multiples]   # optional multi-rate: FMU -> integer multiple of step
     Controller = 1
 
@@ -62,10 +64,11 @@ SCENARIO_KEYS = {"scenario", "experiment", "components", "cases", "record", "com
 COMPARISON_KEYS = {"baseline", "source", "reference"}
 HEAD_KEYS = {"name", "description", "provenance", "system"}
 EXPERIMENT_KEYS = {"stop_time", "step", "output_interval", "warmup", "coupling", "seeds", "step_multiples",
-                   "check_plausibility"}
+                   "check_plausibility", "engine"}
 COMPONENT_KEYS = {"parameter_set", "parameters"}
 CASE_KEYS = {"name", "description", "components"}
 COUPLINGS = ("gauss-seidel", "jacobi", "jacobi-transfer", "sequential-transfer")  # see master/cosim.py
+ENGINES = ("master", "container")  # see master/engines.py
 SET_MARKER = "@parameter_set"
 DEFAULT_RECORD = (
     "Road.road_height", "Vehicle.body_displacement", "Vehicle.body_velocity", "Vehicle.body_acceleration",
@@ -114,6 +117,7 @@ class Experiment:
     seeds: tuple[int, ...] | None
     step_multiples: dict[str, int]
     check_plausibility: bool = True
+    engine: str = "master"
 
     @property
     def n_steps(self) -> int:
@@ -348,7 +352,10 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     plausibility = exp.get("check_plausibility", True)
     if not isinstance(plausibility, bool):
         raise _err(origin, "experiment.check_plausibility", f"expected true or false, got {plausibility!r}")
-    experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples), plausibility)
+    engine = exp.get("engine", "master")
+    if engine not in ENGINES:
+        raise _err(origin, "experiment.engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")
+    experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples), plausibility, engine)
     _check_run_size(origin, experiment)
 
     common = _parameters(origin, "components", data.get("components", {}))

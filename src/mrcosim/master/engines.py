@@ -1,0 +1,153 @@
+"""Engines: what steps a prepared run (``experiment.engine`` of a scenario, ``mrcosim run --engine``).
+
+* ``"master"`` (default): ``mrcosim.master.cosim.CoSimulation``, every FMI call
+  of the coupling from Python through the planned ctypes calls.
+* ``"container"``: fmpy's container FMU (Rust) around the run's own FMUs
+  (``mrcosim.exchange.container``), built for the run in a scratch folder
+  and stepped with ONE fmi2DoStep per macro step; the container steps the
+  FMUs and transfers the connections itself, in the order of the run's
+  coupling written into its connection list (``transfer_order``). Jacobi or
+  sequential-transfer, single rate, no linear transformations; anything else
+  is refused before the first run starts.
+
+Call order of ``ContainerRun`` (the CoSimulation interface that ``run_loop``,
+the recorder and the plausibility checks use):
+
+1. ``initialize()``: write the container FMU (every Real input and output of
+   the nested FMUs exposed as ``Component.variable``, the case's values as
+   start values), instantiate, setupExperiment, enter and exit
+   initialization mode (the container transfers once, in initialization
+   mode); for Jacobi, transfer once more through the exposed ports, in the
+   same order, now with the FMUs' outputs after initialization: the
+   master's propagate at t0.
+2. per macro step: ``propagate()`` does nothing (the container's pass after
+   the previous step was it); observers read through the container
+   (``reader``, ``get``); ``step()``: one fmi2DoStep of the container.
+3. ``terminate()``: free the container, remove its folder (also after errors).
+
+So the container engine computes exactly what the master computes for the
+same coupling, bit for bit (``tests/test_engines.py`` over every case of the
+shipped quarter-car scenarios), and its accuracy against the monolithic
+reference is the master's (docs/convergence.md); what changes is the cost of
+a macro step (tools/bench.py: about a quarter of the master's with the
+native FMUs). A nested FMU that fails makes the container's doStep fail: the
+run stops with a CoSimulationError naming the container, the time and the
+messages the FMUs logged through the container.
+"""
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+from ctypes import c_double, c_size_t, c_uint, c_void_p
+from pathlib import Path
+
+from ..exchange.container import ContainerError, transfer_order, write_container
+from .cosim import (_TRUE, ConfigurationError, CoSimulation, CoSimulationError, Slave, _failure, _untyped)
+
+CONTAINER_NAME = "container_fmu"   # the container's instance name (its log messages come under it)
+
+
+class ContainerRun:
+    """One run of a prepared CoSimulation inside fmpy's container FMU (module docstring)."""
+
+    def __init__(self, cosim: CoSimulation, record: list[tuple[str, str]] = ()):
+        self.cosim = cosim
+        try:
+            self.transfers = transfer_order(cosim)
+        except ContainerError as exc:
+            raise ConfigurationError(f"engine 'container': {exc}") from None
+        for comp, name in record:   # the container exposes the nested FMUs' Real inputs and outputs only
+            var = cosim.slaves[comp].variable(name, "recorder") if comp in cosim.slaves else None
+            if var is not None and (var.type != "Real" or var.causality not in ("input", "output")):
+                raise ConfigurationError(f"engine 'container' records Real inputs and outputs only; "
+                                         f"{comp}.{name} is a {var.causality} ({var.type})")
+        self.container: Slave | None = None
+        self._folder: str | None = None
+        self.time = cosim.start_time
+        self.steps_done = 0
+
+    # what the recorder, the plausibility checks and run() read of a run: the CoSimulation's
+    slaves = property(lambda self: self.cosim.slaves)
+    parameters = property(lambda self: self.cosim.parameters)
+    order = property(lambda self: self.cosim.order)
+    loop_breaks = property(lambda self: self.cosim.loop_breaks)
+    warnings = property(lambda self: self.cosim.warnings)
+    coupling = property(lambda self: self.cosim.coupling)
+    system = property(lambda self: self.cosim.system)
+    start_time = property(lambda self: self.cosim.start_time)
+    stop_time = property(lambda self: self.cosim.stop_time)
+    step_size = property(lambda self: self.cosim.step_size)
+
+    def plan(self) -> str:
+        lines = [f"engine container (fmpy container FMU), coupling {self.coupling}, macro step "
+                 f"{self.step_size:g} s: per macro step one doStep of the container, which steps "
+                 f"{', '.join(self.slaves)} and then makes these {len(self.transfers)} transfers in order "
+                 f"(get, then set):"]
+        lines += [f"  {n:2d}. {src.name}.{out} -> {dst.name}.{inp}"
+                  for n, (src, out, dst, inp) in enumerate(self.transfers, start=1)]
+        if self.coupling == "jacobi":
+            lines.append("  after exitInitializationMode the engine makes the same transfers once through the "
+                         "container (the propagate at t0)")
+        return "\n".join(lines)
+
+    # ------------------------------------------------------------------ run
+    def initialize(self):
+        cosim = self.cosim
+        self._folder = tempfile.mkdtemp(prefix="mrcosim-container-")
+        try:
+            path = write_container(cosim, Path(self._folder) / "QuarterCar", step=cosim.step_size,
+                                   stop=cosim.stop_time, ports=True, unpacked=True,
+                                   description="mrcosim engine 'container': one run's FMUs in fmpy's container")
+            self.container = slave = Slave(CONTAINER_NAME, path)
+            slave.load()
+            # logging off: with it on, the container logs every nested FMI call (48 messages a macro
+            # step, half the cost of a step; its fmi2SetDebugLogging is not implemented). A failing FMU's
+            # error still reaches the log (tests/test_engines.py).
+            slave.instantiate(cosim.start_time, cosim.stop_time, logging_on=False)
+            slave.call("enterInitializationMode", cosim.start_time, slave.fmu.enterInitializationMode)
+            slave.call("exitInitializationMode", cosim.start_time, slave.fmu.exitInitializationMode)
+            if cosim.coupling == "jacobi":
+                for src, out, dst, inp in self.transfers:
+                    value = slave.call("getReal", self.time, lambda: slave.fmu.getReal([slave.vr[f"{src.name}.{out}"]]))[0]
+                    if not math.isfinite(value):
+                        raise CoSimulationError(f"non-finite value {value!r} for input {dst.name}.{inp} from "
+                                                f"{src.name} at t = {self.time:.9g} s", dst.name, self.time)
+                    slave.call("setReal", self.time, lambda: slave.fmu.setReal([slave.vr[f"{dst.name}.{inp}"]], [value]))
+            fmu = slave.fmu
+            self._step = (_untyped(fmu, "fmi2DoStep"), c_void_p(fmu.component), c_double(cosim.step_size))
+        except Exception:
+            self.terminate()
+            raise
+
+    def propagate(self):
+        """Nothing: the container's transfer pass after the last step (or initialize) made the inputs
+        consistent at t_k."""
+
+    def step(self):
+        do_step, component, h = self._step
+        mark = self.container.logged
+        status = do_step(component, c_double(self.time), h, _TRUE)
+        if status > 1:
+            raise _failure(self.container, "doStep", status, self.time, mark)
+        self.steps_done += 1
+        self.time = self.start_time + self.steps_done * self.step_size
+
+    def reader(self, component: str, names: list[str], values) -> tuple:
+        slave = self.container
+        n = len(names)
+        return (_untyped(slave.fmu, "fmi2GetReal"), c_void_p(slave.fmu.component),
+                (c_uint * n)(*(slave.vr[f"{component}.{name}"] for name in names)), c_size_t(n), values, slave)
+
+    def get(self, component: str, names: list[str]) -> list[float]:
+        slave = self.container
+        vrs = [slave.vr[f"{component}.{n}"] for n in names]
+        return slave.call("getReal", self.time, lambda: slave.fmu.getReal(vrs))
+
+    def terminate(self):
+        if self.container is not None:
+            self.container.free()
+            self.container = None
+        if self._folder is not None:
+            shutil.rmtree(self._folder, ignore_errors=True)
+            self._folder = None
