@@ -163,3 +163,22 @@ def test_print_plan_of_the_container_engine_lists_its_transfers(native_fmu_dir):
     assert out.returncode == 0, out.stderr
     assert "engine container (fmpy container FMU), coupling jacobi" in out.stdout
     assert "16. Damper.damper_force_velocity_gradient -> Vehicle.damper_force_velocity_gradient" in out.stdout
+
+
+def test_a_sweep_set_to_the_container_engine_gives_the_masters_kpis(native_fmu_dir, tmp_path):
+    from mrcosim.sweep.definition import load_sweep
+    from mrcosim.sweep.study import run_sweep
+
+    def sweep(engine: str) -> list[dict]:
+        path = tmp_path / f"{engine}.toml"
+        path.write_text("\n".join([
+            "[sweep]", f'scenario = "{SCENARIOS / "paper-table4.toml"}"', 'cases = ["passive", "fuzzy"]',
+            "seeds = [2]", "[sweep.set]", '"experiment.stop_time" = 0.6', '"experiment.warmup" = 0.2',
+            f'"experiment.engine" = "{engine}"', "[sweep.grid]", '"components.Vehicle.parameters.ms" = [350.0, 450.0]',
+        ]) + "\n", encoding="utf-8")
+        outcome = run_sweep(load_sweep(path), tmp_path / engine, workers=1, progress=False, fmu_dir=native_fmu_dir,
+                            plots=False)
+        assert outcome.count("ok") == 4
+        return [{k: v for k, v in r.items() if k.startswith("rms_") or k in ("case", "seed")} for r in outcome.rows]
+    master, container = sweep("master"), sweep("container")
+    assert container == master and len(master) == 4

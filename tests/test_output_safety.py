@@ -48,15 +48,31 @@ def leftovers(out: Path) -> list[str]:
 
 @pytest.fixture
 def count_runs(monkeypatch):
-    """Counts the runs that start stepping (run_loop calls)."""
+    """Counts the runs that start stepping in this process (run_loop calls) and the sweep engines started
+    for ``mrcosim run --jobs N`` (the default: its runs step in worker processes, where run_loop is not
+    seen from here)."""
+    from mrcosim.sweep import engine as sweep_engine
     calls = []
     original = master_run.run_loop
 
     def counting(*args, **kwargs):
-        calls.append(1)
+        calls.append("run_loop")
         return original(*args, **kwargs)
     monkeypatch.setattr(master_run, "run_loop", counting)
+    engine_init = sweep_engine.Engine.__init__
+
+    def counting_engine(self, *args, **kwargs):
+        calls.append("engine")
+        engine_init(self, *args, **kwargs)
+    monkeypatch.setattr(sweep_engine.Engine, "__init__", counting_engine)
     return calls
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_count_runs_sees_the_runs_of_either_path(fmu_dir, tmp_path, count_runs, jobs):
+    # the guard of the tests below: it must see a run start, in process or on the engine
+    assert cli_run(tmp_path / "out", fmu_dir, "--jobs", jobs) == 0
+    assert count_runs and set(count_runs) == {"run_loop" if jobs == "1" else "engine"}
 
 
 def cli_run(out, fmu_dir, *extra) -> int:
@@ -330,12 +346,13 @@ def test_an_fmu_error_caused_by_a_second_ctrl_c_is_an_interruption_not_an_fmu_fa
         time.sleep(0.05)
         raise CoSimulationError("FMU 'Vehicle' setReal at t = 0.01 s returned fatal: KeyboardInterrupt")
     monkeypatch.setattr(master_run, "run_loop", interrupted_inside_the_fmu)
+    before = signal.getsignal(signal.SIGINT)   # pytest's, or SIG_IGN where the suite was started in the background
     with pytest.raises(master_run.RunInterrupted) as info:
         master_run.run(BUMP, overrides=["experiment.stop_time=0.01"], fmu_dir=fmu_dir)
     result = info.value.result
     assert [r.name for r in result.runs] == ["passive-0A"] and result.interrupted
     assert result.runs[0].error.startswith("interrupted by the user") and "fatal" not in result.runs[0].error
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler   # pytest's handler is back
+    assert signal.getsignal(signal.SIGINT) is before   # the handler of before the run is back
 
 
 # ----------------------------------------------------------------- parameter ranges before the first step

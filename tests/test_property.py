@@ -27,6 +27,7 @@ import tempfile
 from pathlib import Path
 from unittest import mock
 
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -329,13 +330,14 @@ def _start_sequences(name: str) -> list:
     return [["setup", 0.0, 1.0], ["enter"], ["exit"]]
 
 
+@pytest.mark.parametrize("kind", ["python", "native"])
 @settings(COMMON, max_examples=12)
 @given(batch=jobs(), prefixed=st.lists(st.booleans(), min_size=6, max_size=6))
-def test_random_fmu_call_sequences_never_crash_the_host(fmu_dir, tmp_path, batch, prefixed):
+def test_random_fmu_call_sequences_never_crash_the_host(fmu_dirs, tmp_path, kind, batch, prefixed):
     payload = []
     for job, prefix in zip(batch, prefixed):
         ops = (_start_sequences(job["name"]) + job["ops"]) if prefix else job["ops"]
-        payload.append({"fmu": str(fmu_dir / f"{job['name']}.fmu"), "ops": ops})
+        payload.append({"fmu": str(fmu_dirs[kind] / f"{job['name']}.fmu"), "ops": ops})
     import os
     env = dict(os.environ, TMPDIR=str(tmp_path))
     proc = subprocess.run([sys.executable, "-c", HARNESS], input=json.dumps(payload), capture_output=True,
