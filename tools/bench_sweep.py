@@ -116,7 +116,7 @@ def bench_engine(k: int, stop_time: float) -> dict:
 
 
 def bench_tune() -> dict:
-    """The same search with the product's engine (2 workers) and with the tool's fast loop."""
+    """The same search with the product's engine (2 workers) and with the pure-Python loop (tools/pure_loop.py)."""
     import math
     import tempfile
     import pure_loop
@@ -163,7 +163,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--points", type=int, default=8)
     ap.add_argument("--stop-time", type=float, default=2.0, help="s of simulated time per point")
-    ap.add_argument("--tune", action="store_true", help="also compare a tune with the tool's fast loop")
+    ap.add_argument("--tune", action="store_true",
+                    help="also compare a tune with the pure-Python loop (tools/pure_loop.py)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
     res = {"engine": bench_engine(args.points, args.stop_time)}
@@ -184,7 +185,7 @@ def main(argv=None) -> int:
         p, f = res["tune"]["product"], res["tune"]["fast_loop"]
         print(f"tune (skyhook c_sky, grid 4 + Nelder-Mead 12, 10 s of seed 1): product on 2 workers "
               f"{p['wall_s']:.0f} s (search {p['search_s']:.0f} s, c_sky {p['tuned']:g}, J {p['J_train']:.4f}); "
-              f"fast loop in-process {f['wall_s']:.1f} s (c_sky {f['tuned']:g}, J {f['J_train']:.4f}); "
+              f"pure loop in-process {f['wall_s']:.1f} s (c_sky {f['tuned']:g}, J {f['J_train']:.4f}); "
               f"ratio {p['search_s'] / f['wall_s']:.1f}")
     if args.json:
         args.json.write_text(json.dumps(res, indent=1) + "\n")

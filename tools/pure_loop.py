@@ -52,7 +52,7 @@ class Loop:
         params = dict(load_parameter_set(damper_set).values)
         params.update(damper_overrides or {})
         if params.get(damper_module.LAG_KEY, 0.0):
-            raise ValueError("the fast loop models the lag-free tanh damper only")
+            raise ValueError("the pure loop models the lag-free tanh damper only")
         self.damper = damper_module.make_damper("tanh", params)
         self.car = vehicle.QuarterCarParameters.from_dict(load_parameter_set(vehicle_set).values)
         self._coeff_cache: dict[float, tuple] = {}
@@ -154,7 +154,7 @@ class Loop:
                                   zu + s6 * (vu + 2 * vu2 + 2 * vu3 + vu4),
                                   vu + s6 * (a1u + 2 * a2u + 2 * a3u + a4u))
             if not (math.isfinite(zs) and math.isfinite(zu)):
-                raise RuntimeError(f"fast loop diverged at t = {k * period} s with current {held} A")
+                raise RuntimeError(f"pure loop diverged at t = {k * period} s with current {held} A")
         return out
 
     def kpis(self, columns: dict, warmup: float = WARMUP) -> dict[str, float]:

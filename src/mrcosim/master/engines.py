@@ -109,11 +109,12 @@ class ContainerRun:
             slave.call("exitInitializationMode", cosim.start_time, slave.fmu.exitInitializationMode)
             if cosim.coupling == "jacobi":
                 for src, out, dst, inp in self.transfers:
-                    value = slave.call("getReal", self.time, lambda: slave.fmu.getReal([slave.vr[f"{src.name}.{out}"]]))[0]
+                    source, target = [slave.vr[f"{src.name}.{out}"]], [slave.vr[f"{dst.name}.{inp}"]]
+                    value = slave.call("getReal", self.time, lambda: slave.fmu.getReal(source))[0]
                     if not math.isfinite(value):
                         raise CoSimulationError(f"non-finite value {value!r} for input {dst.name}.{inp} from "
                                                 f"{src.name} at t = {self.time:.9g} s", dst.name, self.time)
-                    slave.call("setReal", self.time, lambda: slave.fmu.setReal([slave.vr[f"{dst.name}.{inp}"]], [value]))
+                    slave.call("setReal", self.time, lambda: slave.fmu.setReal(target, [value]))
             fmu = slave.fmu
             self._step = (_untyped(fmu, "fmi2DoStep"), c_void_p(fmu.component), c_double(cosim.step_size))
         except Exception:
