@@ -73,6 +73,18 @@ def test_the_container_engine_carries_the_python_flavour_too(fmu_dir):
             assert np.array_equal(theirs.columns[name], values), (mine.label, name)
 
 
+def test_the_container_engine_carries_the_damper_rig_too(native_fmu_dir):
+    # Actuator -> Damper: no quarter car, no KPIs; the engine's container needs no particular component
+    path, overrides = SCENARIOS / "damper-rig.toml", ["experiment.stop_time=1.0"]
+    master = run(path, overrides=overrides, fmu_dir=native_fmu_dir)
+    container = run(path, overrides=overrides + [CONTAINER], fmu_dir=native_fmu_dir)
+    (mine,), (theirs,) = master.runs, container.runs
+    assert theirs.complete, theirs.error
+    for name, values in mine.columns.items():
+        assert np.array_equal(theirs.columns[name], values), name
+    assert np.ptp(mine.columns["Damper.damper_force"]) > 100.0
+
+
 def test_sequential_transfer_in_the_container_engine_is_the_masters(native_fmu_dir):
     path = SCENARIOS / "paper-table4.toml"
     overrides = SHORT["paper-table4"] + ['experiment.coupling="sequential-transfer"']

@@ -171,7 +171,7 @@ def _variables(cosim, case_values: dict, ports: bool = False) -> list[dict]:
     OUTPUTS under their short names). ``ports``: instead of OUTPUTS, every input and output of every
     nested FMU, named ``Component.variable`` (the engine's container, mrcosim.master.engines)."""
     out = []
-    for comp in ("Road", "Vehicle", "Damper", "Controller"):
+    for comp in () if ports else ("Road", "Vehicle", "Damper", "Controller"):   # the exported loop's OUTPUTS
         if comp not in cosim.slaves:
             raise ContainerError(f"the container needs a component '{comp}'; the system has {sorted(cosim.slaves)}")
     for comp, slave in cosim.slaves.items():
