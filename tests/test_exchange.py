@@ -145,6 +145,16 @@ def test_libcosim_matches_our_jacobi_transfer_master_bit_for_bit(libcosim_runs, 
     assert np.ptp(run.columns["Controller.current"]) > 0.01   # the fuzzy law is active: not a trivial match
 
 
+def test_libcosim_runs_the_native_fmus_as_our_master_does_bit_for_bit(native_fmu_dir, tmp_path):
+    # the exported SSP of the native flavour (the default): libcosim loads C binaries, no Python
+    ssp = export_ssp(SCENARIO, CASE, out=tmp_path / "native.ssp", seed=SEED, fmu_dir=native_fmu_dir, stop_time=STOP)
+    run, mine = run_libcosim(ssp), run_ours(ssp, coupling="jacobi-transfer")
+    assert run.parameter_mismatches == []
+    agreement = compare(run, mine)
+    assert agreement.time_max_abs == 0.0 and agreement.max_abs == {k: 0.0 for k in mine.columns if k != "time"}
+    assert np.ptp(run.columns["Controller.current"]) > 0.01
+
+
 def test_our_plain_jacobi_coupling_is_measurably_different_from_libcosim(libcosim_runs, archives):
     # The comparison above has power: Jacobi with feedthrough ordering is another algorithm.
     plain = run_ours(archives["inline"], coupling="jacobi", stop_time=0.2)
