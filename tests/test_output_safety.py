@@ -75,7 +75,12 @@ def test_count_runs_sees_the_runs_of_either_path(fmu_dir, tmp_path, count_runs, 
     assert count_runs and set(count_runs) == {"run_loop" if jobs == "1" else "engine"}
 
 
-def cli_run(out, fmu_dir, *extra) -> int:
+def cli_run(out, fmu_dir, *extra, jobs: str | None = "1") -> int:
+    """``mrcosim run`` of the short bump scenario: in this process (``--jobs 1``), where a run must finish;
+    ``jobs=None`` is the command's default (the engine on every core), used where the run must be
+    refused before anything starts, so that the check is seen on the default path."""
+    if jobs is not None and "--jobs" not in extra:
+        extra = (*extra, "--jobs", jobs)
     return main(["run", str(BUMP), "--out", str(out), "--fmu-dir", str(fmu_dir), *SHORT, *extra])
 
 
@@ -92,7 +97,7 @@ def earlier(fmu_dir, tmp_path):
 def test_out_that_is_a_file_fails_before_anything_runs(fmu_dir, tmp_path, capsys, count_runs):
     out = tmp_path / "results.txt"
     out.write_text("mine")
-    assert cli_run(out, fmu_dir) == 2
+    assert cli_run(out, fmu_dir, jobs=None) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err[-1] == f"mrcosim: error: --out {out}: is a file, not a folder"
     assert count_runs == [] and out.read_text() == "mine"
@@ -100,7 +105,7 @@ def test_out_that_is_a_file_fails_before_anything_runs(fmu_dir, tmp_path, capsys
 
 def test_out_below_a_file_cannot_be_created_and_fails_before_anything_runs(fmu_dir, tmp_path, capsys, count_runs):
     (tmp_path / "file").write_text("x")
-    assert cli_run(tmp_path / "file" / "sub" / "out", fmu_dir) == 2
+    assert cli_run(tmp_path / "file" / "sub" / "out", fmu_dir, jobs=None) == 2
     assert "is a file, not a folder" in capsys.readouterr().err and count_runs == []
 
 
@@ -116,7 +121,7 @@ def test_out_in_a_read_only_place_fails_before_anything_runs(fmu_dir, tmp_path, 
             raise OSError(code, os.strerror(code), str(path))
         return real_mkdir(path, *args, **kwargs)
     monkeypatch.setattr(os, "mkdir", mkdir)
-    assert cli_run(locked / "out", fmu_dir) == 2
+    assert cli_run(locked / "out", fmu_dir, jobs=None) == 2
     err = capsys.readouterr().err
     assert "Traceback" not in err and results._REASONS[code] in err and str(locked / "out") in err
     assert len(err.strip().splitlines()) == 1 and count_runs == []
@@ -128,7 +133,7 @@ def test_out_in_a_really_read_only_folder_fails_before_anything_runs(fmu_dir, tm
     locked.mkdir()
     locked.chmod(0o555)
     try:
-        assert cli_run(locked / "out", fmu_dir) == 2
+        assert cli_run(locked / "out", fmu_dir, jobs=None) == 2
     finally:
         locked.chmod(0o755)
     assert "permission denied" in capsys.readouterr().err and count_runs == []
@@ -160,7 +165,7 @@ def test_files_of_an_earlier_run_that_this_one_does_not_write_are_removed(fmu_di
 def test_a_folder_with_files_mrcosim_did_not_write_is_refused_and_left_alone(earlier, fmu_dir, capsys, count_runs):
     out, files = earlier
     (out / "passive-0A" / "my-notes.txt").write_text("keep me")
-    assert cli_run(out, fmu_dir) == 2
+    assert cli_run(out, fmu_dir, jobs=None) == 2
     err = capsys.readouterr().err
     assert "passive-0A/my-notes.txt" in err and "did not write" in err and count_runs == []
     assert (out / "passive-0A" / "my-notes.txt").read_text() == "keep me"
@@ -192,7 +197,7 @@ def test_a_disk_error_while_writing_is_one_line_keeps_the_earlier_results_and_pr
         return real(path, columns, meta)
     monkeypatch.setattr(results, "write_mat", failing)
     capsys.readouterr()
-    assert cli_run(out, fmu_dir, "--stop-time", "0.02") == 2
+    assert cli_run(out, fmu_dir, "--stop-time", "0.02", jobs=None) == 2
     printed = capsys.readouterr()
     assert all(case in printed.out for case in BUMP_CASES) and "rms_body_acceleration" in printed.out  # KPIs kept
     err = printed.err.strip().splitlines()
@@ -398,7 +403,7 @@ def test_an_fmu_error_caused_by_a_second_ctrl_c_is_an_interruption_not_an_fmu_fa
 
 def test_a_range_error_in_the_last_case_writes_nothing_and_runs_nothing(fmu_dir, tmp_path, capsys, count_runs):
     out = tmp_path / "out"
-    assert cli_run(out, fmu_dir, "--set", "cases.fuzzy.components.Vehicle.parameters.ms=-1") == 2
+    assert cli_run(out, fmu_dir, "--set", "cases.fuzzy.components.Vehicle.parameters.ms=-1", jobs=None) == 2
     err = capsys.readouterr().err.strip().splitlines()[-1]
     assert err.startswith("mrcosim: error: case 'fuzzy': FMU 'Vehicle'") and "'ms'" in err
     assert count_runs == [] and not out.exists()

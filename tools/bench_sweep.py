@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Parallel efficiency and overhead of the sweep engine (docs/sweeps.md).
 
-    .venv/bin/python tools/bench_sweep.py [--points 8] [--stop-time 2.0] [--tune]
+    .venv/bin/python tools/bench_sweep.py [--points 8] [--stop-time 2.0] [--engine master|container] [--tune]
 
 The same K points (paper-table4 'fuzzy', one road seed, K body masses) run
 three ways, in this process:
@@ -47,7 +47,7 @@ sys.path.insert(0, str(ROOT / "tools"))
 SCENARIO = ROOT / "scenarios" / "paper-table4.toml"
 
 
-def make_sweep(tmp: Path, k: int, stop_time: float):
+def make_sweep(tmp: Path, k: int, stop_time: float, engine: str = "master"):
     from mrcosim.sweep.definition import load_sweep
     masses = [350.0 + 10.0 * i for i in range(k + 4)]   # 4 more for the warm-up points
     path = tmp / "bench.toml"
@@ -58,6 +58,7 @@ seeds = [2]
 [sweep.set]
 "experiment.stop_time" = {stop_time!r}
 "experiment.warmup" = {min(1.0, stop_time / 4)!r}
+"experiment.engine" = "{engine}"
 [sweep.grid]
 "components.Vehicle.parameters.ms" = {masses!r}
 """)
@@ -76,13 +77,13 @@ def _rss() -> int:
     return psutil.Process().memory_info().rss
 
 
-def bench_engine(k: int, stop_time: float) -> dict:
+def bench_engine(k: int, stop_time: float, engine: str = "master") -> dict:
     import tempfile
     from mrcosim.sweep.engine import Engine
     from mrcosim.sweep.point import run_point
     from mrcosim.sweep.study import bundle_for, make_tasks
     tmp = Path(tempfile.mkdtemp(prefix="bench_sweep_"))
-    sweep = make_sweep(tmp, k, stop_time)
+    sweep = make_sweep(tmp, k, stop_time, engine)
     bundle, system_file = bundle_for(sweep.scenario)
     tasks = [t for _, t in make_tasks(sweep, bundle, system_file, False)]
     warm, work = tasks[:4], tasks[4:]
@@ -91,7 +92,7 @@ def bench_engine(k: int, stop_time: float) -> dict:
     serial = [run_point(task, bundle) for task in work]
     serial_s = time.perf_counter() - t
     kpis = [r["kpis"] for r in serial]
-    out = {"points": k, "stop_time": stop_time, "serial_s": serial_s, "point_s": serial_s / k,
+    out = {"points": k, "stop_time": stop_time, "engine": engine, "serial_s": serial_s, "point_s": serial_s / k,
            "point_cpu_s": sum(r["cpu_time"] for r in serial) / k, "load_before": os.getloadavg()[0]}
     for n in (1, 2):
         t = time.perf_counter()
@@ -165,12 +166,15 @@ def main(argv=None) -> int:
     ap.add_argument("--stop-time", type=float, default=2.0, help="s of simulated time per point")
     ap.add_argument("--tune", action="store_true",
                     help="also compare a tune with the pure-Python loop (tools/pure_loop.py)")
+    ap.add_argument("--engine", choices=("master", "container"), default="master",
+                    help="the scenario's experiment.engine for every point (master/engines.py)")
     ap.add_argument("--json", type=Path)
     args = ap.parse_args(argv)
-    res = {"engine": bench_engine(args.points, args.stop_time)}
+    res = {"engine": bench_engine(args.points, args.stop_time, args.engine)}
     e = res["engine"]
-    print(f"{e['points']} points of {e['stop_time']:g} s simulated, {e['point_s']:.2f} s each serially, "
-          f"CPU {e['point_cpu_s']:.2f} s (load average {e['load_before']:.1f} on {os.cpu_count()} cores)")
+    print(f"{e['points']} points of {e['stop_time']:g} s simulated (engine {e['engine']}), "
+          f"{e['point_s']:.2f} s each serially, CPU {e['point_cpu_s']:.2f} s "
+          f"(load average {e['load_before']:.1f} on {os.cpu_count()} cores)")
     for n in (1, 2):
         w = e[f"workers_{n}"]
         print(f"  {n} worker(s): {w['time_s']:.2f} s (start-up {w['startup_s']:.1f} s), efficiency "
