@@ -24,10 +24,11 @@ Every candidate is evaluated through the product
 (the paper scenario's road, car and damper; Jacobi at 1 ms; engine
 "container", whose numbers are the master's bit for bit): the KPIs a user
 gets from ``mrcosim run``. Measured on this 2-core machine, one 60 s tuning
-record of road seed 1 with the tuned fuzzy set: 0.87 s through the product
-(container engine), 2.2 s through the master with the native FMUs, 2.0 s
-through the hand-written pure-Python loop this tool used to evaluate with
-(now tools/pure_loop.py): the product is 2.3 times faster than the private
+record of road seed 1 with the tuned fuzzy set (idle machine, two runs each):
+0.72-0.75 s through the product (container engine), 1.2-1.4 s through the
+master with the native FMUs, 1.9-2.1 s through the hand-written pure-Python
+loop this tool used to evaluate with (now tools/pure_loop.py): the product
+is 2.6 times faster than the private
 loop, so the loop retired from the tuning (issue 9, part 4). It stays for
 what no FMU models, in ``gaps`` only (marked [pure loop] in its output): a
 road scaled by a factor that is no ISO class, and ideal force laws in place
@@ -103,7 +104,8 @@ class Product:
     """KPIs of one controller on one road, through the product: ``mrcosim.run`` of the paper scenario's
     system (class C road of the seed at 50 km/h, the quarter car, the tanh damper reading A, the
     controller's parameters as the one case) on the native FMUs, Jacobi at the controller period,
-    engine "container" (the master's numbers at a quarter of its cost, docs/convergence.md section 8).
+    engine "container" (the master's numbers at about a third of its cost per step, docs/convergence.md
+    section 8).
 
     ``run(controller, seed, stop_time=...)`` has the interface of the pure loop's (tools/pure_loop.py)
     so that the studies below take either; the KPIs are ``mrcosim.metrics.kpis`` of the run, as

@@ -29,7 +29,7 @@ So the container engine computes exactly what the master computes for the
 same coupling, bit for bit (``tests/test_engines.py`` over every case of the
 shipped quarter-car scenarios), and its accuracy against the monolithic
 reference is the master's (docs/convergence.md); what changes is the cost of
-a macro step (tools/bench.py: about a quarter of the master's with the
+a macro step (tools/bench.py: about a third of the master's with the
 native FMUs). A nested FMU that fails makes the container's doStep fail: the
 run stops with a CoSimulationError naming the container, the time and the
 messages the FMUs logged through the container.

@@ -20,7 +20,7 @@ component, the experiment and one or more cases::
     check_plausibility = true     # default: stop a run whose signals leave the bounds declared with the
                                   # ports as diverged (mrcosim.spec, master/plausibility.py)
     engine = "master"             # default; or "container": the same coupling inside fmpy's container FMU,
-                                  # same numbers, a quarter of the cost (master/engines.py)
+                                  # same numbers, about a third of the cost per step (master/engines.py)
     [experiment.step_multiples]   # optional multi-rate: FMU -> integer multiple of step
     Controller = 1
 
