@@ -157,7 +157,7 @@ def _cli(*args, cwd=REPO):
 
 
 def test_run_engine_container_writes_the_same_results_file(native_fmu_dir, tmp_path):
-    common = ["run", str(SCENARIOS / "paper-table4.toml"), "--fmu-dir", str(native_fmu_dir),
+    common = ["run", str(SCENARIOS / "paper-table4.toml"), "--fmu-dir", str(native_fmu_dir), "--jobs", "1",
               *sum((["--set", o] for o in SHORT["paper-table4"]), [])]
     master = _cli(*common, "--out", str(tmp_path / "master"))
     container = _cli(*common, "--engine", "container", "--out", str(tmp_path / "container"))
