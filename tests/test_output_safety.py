@@ -348,27 +348,13 @@ def test_ctrl_c_stops_at_the_next_communication_point(fmu_dir, tmp_path):
 def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_worker(fmu_dir, tmp_path):
     """A real SIGINT to `mrcosim run --jobs 2` (the default path): exit 130, the runs that finished are
     written, the others marked, no worker process left."""
-    import psutil
+    from process_harness import interrupt_when, no_process_left
     out = tmp_path / "out"
     seeds = "experiment.seeds=[" + ", ".join(str(s) for s in range(2, 12)) + "]"   # 30 runs of about 1 s
-    proc = subprocess.Popen([str(Path(sys.executable).parent / "mrcosim"), "run", str(SCENARIOS / "paper-table4.toml"),
-                             "--jobs", "2", "--fmu-dir", str(fmu_dir), "--out", str(out), "--set", seeds],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        deadline = time.monotonic() + 120
-        children = []
-        while time.monotonic() < deadline and len(children) < 2 and proc.poll() is None:
-            children = psutil.Process(proc.pid).children(recursive=True)
-            time.sleep(0.1)
-        assert children, "no worker processes"
-        time.sleep(8.0)   # a few runs finish on the two workers (30 runs take about 15-20 s there)
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
+    # SIGINT 8 s after both workers are up: a few of the 30 runs (15-20 s on two workers) have finished
+    proc, children, err = interrupt_when(["run", SCENARIOS / "paper-table4.toml", "--jobs", "2", "--fmu-dir", fmu_dir,
+                                          "--out", out, "--set", seeds], lambda c: len(c) >= 2, settle=8.0)
+    assert children, "no worker processes"
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     summary = json.loads((out / "summary.json").read_text())
@@ -380,8 +366,7 @@ def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_work
     assert all(r["error"] for r in runs.values() if not r["complete"])   # marked, not silently missing
     for label in done:   # a finished run is written in full
         assert read_csv(out / label / "results.csv")["time"].size == 10001, label
-    psutil.wait_procs(children, timeout=30)
-    assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    assert no_process_left(children)
 
 
 def test_an_fmu_error_caused_by_a_second_ctrl_c_is_an_interruption_not_an_fmu_failure(fmu_dir, monkeypatch):

@@ -406,31 +406,17 @@ def test_shipped_sweep_and_tune_files_load(path, fmu_dir):
 
 def test_sigint_on_a_local_cluster_stops_cleanly_keeps_points_and_exits_130(tmp_path, fmu_dir):
     """A real SIGINT to `mrcosim sweep --workers 2`: cluster closed (no worker left), points kept, 130."""
-    import psutil
+    from process_harness import interrupt_when, no_process_left
     path = sweep_file(tmp_path, cases=["passive", "fuzzy"], seeds=[2, 3, 4], fixed={"experiment.stop_time": 1.0},
                       grid={MS: [350.0, 400.0, 450.0]})
     out = tmp_path / "out"
-    proc = subprocess.Popen([str(Path(sys.executable).parent / "mrcosim"), "sweep", str(path), "--out", str(out),
-                             "--workers", "2", "--fmu-dir", str(fmu_dir)], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True,
-                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
-    try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and len(list((out / "points").glob("*.json"))) < 2:
-            time.sleep(0.1)
-        children = psutil.Process(proc.pid).children(recursive=True)
-        assert children, "no worker processes"
-        proc.send_signal(signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
-    finally:
-        if proc.poll() is None:
-            os.killpg(proc.pid, signal.SIGKILL)
-            proc.wait(timeout=30)
+    proc, children, err = interrupt_when(["sweep", path, "--out", out, "--workers", "2", "--fmu-dir", fmu_dir],
+                                         lambda c: len(list((out / "points").glob("*.json"))) >= 2)
+    assert children, "no worker processes"
     assert proc.returncode == 130, err[-2000:]
     assert "interrupted: the finished points are kept" in err
     kept = len(list((out / "points").glob("*.json")))
     assert 2 <= kept < 18
     with open(out / "points.csv", encoding="utf-8") as f:
         assert len(list(csv.DictReader(f))) == kept
-    psutil.wait_procs(children, timeout=30)
-    assert not [c for c in children if c.is_running() and c.status() != psutil.STATUS_ZOMBIE]
+    assert no_process_left(children)
