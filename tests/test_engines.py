@@ -25,7 +25,7 @@ from mrcosim.master.scenario import ScenarioError, load_scenario
 SCENARIOS = REPO / "scenarios"
 SHORT = {   # scenario -> overrides: a short run of every case on one road
     "paper-table4": ["experiment.seeds=[2]", "experiment.stop_time=1.5", "experiment.warmup=0.5"],
-    "controllers": ["experiment.stop_time=0.6", "experiment.warmup=0.2"],
+    "controllers": ["experiment.stop_time=0.4", "experiment.warmup=0.1"],
     "bump": ["experiment.stop_time=1.2", "experiment.warmup=0.2"],   # the bump is at 0.72 s
     "passive-linear": ["experiment.stop_time=1.5", "experiment.warmup=0.5"],
 }

@@ -345,15 +345,16 @@ def test_ctrl_c_stops_at_the_next_communication_point(fmu_dir, tmp_path):
     assert read_csv(out / "passive-0A" / "results.csv")["time"].size == 401
 
 
-def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_worker(fmu_dir, tmp_path):
+def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_worker(native_fmu_dir, tmp_path):
     """A real SIGINT to `mrcosim run --jobs 2` (the default path): exit 130, the runs that finished are
     written, the others marked, no worker process left."""
     from process_harness import interrupt_when, no_process_left
     out = tmp_path / "out"
-    seeds = "experiment.seeds=[" + ", ".join(str(s) for s in range(2, 12)) + "]"   # 30 runs of about 1 s
-    # SIGINT 8 s after both workers are up: a few of the 30 runs (15-20 s on two workers) have finished
-    proc, children, err = interrupt_when(["run", SCENARIOS / "paper-table4.toml", "--jobs", "2", "--fmu-dir", fmu_dir,
-                                          "--out", out, "--set", seeds], lambda c: len(c) >= 2, settle=8.0)
+    seeds = "experiment.seeds=[" + ", ".join(str(s) for s in range(2, 12)) + "]"   # 30 runs of about 0.5 s
+    # SIGINT 4 s after both workers are up: some of the 30 runs (8-10 s on two workers) have finished
+    proc, children, err = interrupt_when(["run", SCENARIOS / "paper-table4.toml", "--jobs", "2", "--fmu-dir",
+                                          native_fmu_dir, "--out", out, "--set", seeds], lambda c: len(c) >= 2,
+                                         settle=4.0)
     assert children, "no worker processes"
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "KeyboardInterrupt" not in err

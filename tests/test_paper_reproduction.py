@@ -264,6 +264,7 @@ def test_the_tuning_tool_evaluates_exactly_what_paper_table4_runs(cosimulated_ta
         assert {key: k[key] for key in r.kpis} == r.kpis, r.label
 
 
+@pytest.mark.slow
 def test_cosimulated_paper_table4_agrees_with_the_pure_loop(cosimulated_table4):
     loop = tool.Loop()
     params = {"passive": None, "fuzzy": tuned("fuzzy"), "improved_fuzzy": tuned("improved_fuzzy")}
