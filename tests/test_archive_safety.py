@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 
-from mrcosim.archive import ArchiveError, check_archive, entry_problems, extract
+from mrcosim.archive import ArchiveError, check_archive, entry_problems, extract, temp_dir_env
 from mrcosim.build import REPO
 from mrcosim.master.cosim import ConfigurationError
 from mrcosim.master.scenario import ScenarioError, load_scenario
@@ -309,3 +309,15 @@ def test_road_csv_binary_file_message_has_no_bytes_of_it(tmp_path):
         make_road("csv", {"csv.file": str(path)})
     rest = str(info.value).replace(str(path), "")
     assert str(path) in str(info.value) and "secret" not in rest and "0xff" not in rest
+
+
+@pytest.mark.parametrize("before", [None, "/somewhere/else"], ids=["unset", "set"])
+def test_temp_dir_env_sets_tmpdir_inside_and_restores_it_also_after_an_error(monkeypatch, tmp_path, before):
+    if before is None:
+        monkeypatch.delenv("TMPDIR", raising=False)
+    else:
+        monkeypatch.setenv("TMPDIR", before)
+    with pytest.raises(RuntimeError), temp_dir_env(tmp_path):
+        assert os.environ["TMPDIR"] == str(tmp_path)
+        raise RuntimeError("inside")
+    assert os.environ.get("TMPDIR") == before

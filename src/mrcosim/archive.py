@@ -24,9 +24,18 @@ at the first.
 
 Messages name entries with ``repr`` so that control characters cannot forge
 the output; they never show the content of any file.
+
+``temp_dir_env(folder)``: while inside, the environment's TMPDIR is
+``folder``, restored afterwards, for what unpacks into the temp dir of its own
+accord and never cleans up (libcosim unpacks every FMU there) or hands the
+variable to processes it spawns (Dask's worker processes): give it a folder of
+its own and remove that folder afterwards. Python's own ``tempfile`` caches
+its directory at first use and does not see the change.
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import re
 import stat
 import zipfile
@@ -112,3 +121,17 @@ def extract(path, dest) -> Path:
                 raise ArchiveError(f"archive {path}: entry {info.filename!r} would be written outside {dest}")
             zf.extract(info, root)
     return dest
+
+
+@contextlib.contextmanager
+def temp_dir_env(folder):
+    """TMPDIR set to ``folder`` while inside, then as it was (unset if it was unset); module docstring."""
+    saved = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(folder)
+    try:
+        yield Path(folder)
+    finally:
+        if saved is None:
+            os.environ.pop("TMPDIR", None)
+        else:
+            os.environ["TMPDIR"] = saved

@@ -33,7 +33,6 @@ samples are read here through the C function directly.
 from __future__ import annotations
 
 import math
-import os
 import shutil
 import tempfile
 import time as _time
@@ -44,6 +43,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import metrics
+from ..archive import temp_dir_env
 from ..master.run import KPI_SIGNALS
 from .ssp_export import read_ssp, remove
 
@@ -150,52 +150,47 @@ def run_libcosim(ssp_path, *, step: float | None = None, stop_time: float | None
     # libcosim unpacks each FMU into the temp dir and leaves it there: give it a scratch TMPDIR of its own,
     # removed (with what it unpacked) when the run ends
     scratch = tempfile.mkdtemp(prefix="mrcosim-libcosim-")
-    saved_tmpdir = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = scratch
     execution = None
     try:
-        step, stop, record = _settings(content, step, stop_time, record)
-        try:
-            execution = CosimExecution.from_ssp_file(str(Path(ssp_path).resolve()), step_size=_ns(step))
-        except AssertionError:
-            raise LibcosimError(f"libcosim cannot load {ssp_path}: {_last_error()}") from None
-        index = {info.name.decode(): info.index for info in execution.slave_infos()}
-        variables = {name: {v.name.decode(): v for v in execution.slave_variables(i)} for name, i in index.items()}
-        n_samples = round(stop / step) + 2
-        series = CosimObserver.create_time_series(buffer_size=n_samples + 8)
-        last = CosimObserver.create_last_value()
-        execution.add_observer(series)
-        execution.add_observer(last)
-        for signal in record:
-            comp, var = signal.split(".", 1)
-            if comp not in index or var not in variables[comp]:
-                raise LibcosimError(f"record: libcosim has no variable {signal}")
-            series.start_time_series(index[comp], variables[comp][var].reference, CosimVariableType.REAL)
-        start = _time.perf_counter()
-        ok = execution.simulate_until(target_time=_ns(stop))
-        wall = _time.perf_counter() - start
-        if not ok:
-            raise LibcosimError(f"libcosim stopped before t = {stop} s: {_last_error()}")
-        columns: dict[str, np.ndarray] = {}
-        for signal in record:
-            comp, var = signal.split(".", 1)
-            t_ns, steps, values = _real_samples(series, index[comp], variables[comp][var].reference, n_samples)
-            if "time" not in columns:
-                columns["time"] = t_ns / 1e9
-            elif len(t_ns) != len(columns["time"]):
-                raise LibcosimError(f"{signal}: {len(t_ns)} samples, other signals have {len(columns['time'])}")
-            columns[signal] = values
-        mismatches, checked = _check_parameters(last, content, index, variables)
-        run = Run(columns, {}, wall, step, stop, mismatches, checked)
-        run.kpis = _kpis(columns, content)
-        return run
+        with temp_dir_env(scratch):
+            step, stop, record = _settings(content, step, stop_time, record)
+            try:
+                execution = CosimExecution.from_ssp_file(str(Path(ssp_path).resolve()), step_size=_ns(step))
+            except AssertionError:
+                raise LibcosimError(f"libcosim cannot load {ssp_path}: {_last_error()}") from None
+            index = {info.name.decode(): info.index for info in execution.slave_infos()}
+            variables = {name: {v.name.decode(): v for v in execution.slave_variables(i)} for name, i in index.items()}
+            n_samples = round(stop / step) + 2
+            series = CosimObserver.create_time_series(buffer_size=n_samples + 8)
+            last = CosimObserver.create_last_value()
+            execution.add_observer(series)
+            execution.add_observer(last)
+            for signal in record:
+                comp, var = signal.split(".", 1)
+                if comp not in index or var not in variables[comp]:
+                    raise LibcosimError(f"record: libcosim has no variable {signal}")
+                series.start_time_series(index[comp], variables[comp][var].reference, CosimVariableType.REAL)
+            start = _time.perf_counter()
+            ok = execution.simulate_until(target_time=_ns(stop))
+            wall = _time.perf_counter() - start
+            if not ok:
+                raise LibcosimError(f"libcosim stopped before t = {stop} s: {_last_error()}")
+            columns: dict[str, np.ndarray] = {}
+            for signal in record:
+                comp, var = signal.split(".", 1)
+                t_ns, steps, values = _real_samples(series, index[comp], variables[comp][var].reference, n_samples)
+                if "time" not in columns:
+                    columns["time"] = t_ns / 1e9
+                elif len(t_ns) != len(columns["time"]):
+                    raise LibcosimError(f"{signal}: {len(t_ns)} samples, other signals have {len(columns['time'])}")
+                columns[signal] = values
+            mismatches, checked = _check_parameters(last, content, index, variables)
+            run = Run(columns, {}, wall, step, stop, mismatches, checked)
+            run.kpis = _kpis(columns, content)
+            return run
     finally:
         remove(content)
         del execution   # frees the FMU instances before their folders go
-        if saved_tmpdir is None:
-            os.environ.pop("TMPDIR", None)
-        else:
-            os.environ["TMPDIR"] = saved_tmpdir
         shutil.rmtree(scratch, ignore_errors=True)
 
 
@@ -224,13 +219,7 @@ def run_ours(ssp_path, *, coupling: str = "jacobi-transfer", step: float | None 
              stop_time: float | None = None, record=None) -> Run:
     """Run ``ssp_path`` (its FMUs, parameter values and system) in ``mrcosim.master``."""
     from ..master.cosim import CoSimulation, Recorder, run_loop
-    content = _read_checked(ssp_path)
-    # libcosim unpacks each FMU into the temp dir and leaves it there: give it a scratch TMPDIR of its own,
-    # removed (with what it unpacked) when the run ends
-    scratch = tempfile.mkdtemp(prefix="mrcosim-libcosim-")
-    saved_tmpdir = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = scratch
-    execution = None
+    content = _read_checked(ssp_path)   # the master removes the FMU folders it extracts (Slave.free)
     try:
         step, stop, record = _settings(content, step, stop_time, record)
         cosim = CoSimulation(content.system, content.fmus, content.parameters, step, coupling=coupling,
@@ -245,12 +234,6 @@ def run_ours(ssp_path, *, coupling: str = "jacobi-transfer", step: float | None 
         return run
     finally:
         remove(content)
-        del execution   # frees the FMU instances before their folders go
-        if saved_tmpdir is None:
-            os.environ.pop("TMPDIR", None)
-        else:
-            os.environ["TMPDIR"] = saved_tmpdir
-        shutil.rmtree(scratch, ignore_errors=True)
 
 
 @dataclass

@@ -29,6 +29,7 @@ import tempfile
 import uuid
 from typing import Callable, Iterable
 
+from ..archive import temp_dir_env
 from .point import STATUS_LOST, Bundle, PointTask, run_point
 
 DEFAULT_RETRIES = 3
@@ -89,18 +90,10 @@ class Engine:
             # when the engine closes, also when a worker was killed mid-point or Ctrl-C stopped it
             # (TMPDIR set while the worker processes are spawned: they inherit it before Python starts)
             self._scratch = tempfile.mkdtemp(prefix="mrcosim-engine-")
-            saved = os.environ.get("TMPDIR")
-            os.environ["TMPDIR"] = self._scratch
-            try:
-                with dask.config.set(WORKER_CONFIG):
-                    self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                                 host="127.0.0.1", dashboard_address=None,
-                                                 silence_logs=logging.ERROR, local_directory=self._scratch)
-            finally:
-                if saved is None:
-                    os.environ.pop("TMPDIR", None)
-                else:
-                    os.environ["TMPDIR"] = saved
+            with temp_dir_env(self._scratch), dask.config.set(WORKER_CONFIG):
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                             host="127.0.0.1", dashboard_address=None,
+                                             silence_logs=logging.ERROR, local_directory=self._scratch)
             self.client = Client(self._cluster)
         return self
 
