@@ -271,6 +271,19 @@ def apply_overrides(data: dict, overrides: list[str], origin: str) -> dict:
     return data
 
 
+def read_toml(path: Path, what: str, error: type[Exception]) -> dict:
+    """The TOML of a ``what`` file (scenario, sweep, tune); a missing, unreadable or invalid file is one
+    ``error`` naming it."""
+    try:
+        return tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise error(f"{what} file {path} not found") from None
+    except OSError as exc:
+        raise error(f"cannot read {what} file {path}: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+
+
 def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
                   origin: str | None = None) -> Scenario:
     """Read and validate a scenario file (or an already-parsed dict)."""
@@ -281,14 +294,7 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     else:
         path = Path(source)
         origin = str(path)
-        try:
-            data = tomllib.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ScenarioError(f"scenario file {path} not found") from None
-        except OSError as exc:
-            raise ScenarioError(f"cannot read scenario file {path}: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        data = read_toml(path, "scenario", ScenarioError)
         base_dir = path.parent
     if overrides:
         data = apply_overrides(data, overrides, origin)

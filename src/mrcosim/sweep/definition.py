@@ -38,11 +38,10 @@ import itertools
 import json
 import math
 import re
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..master.scenario import ScenarioError, apply_overrides, load_scenario
+from ..master.scenario import ScenarioError, apply_overrides, load_scenario, read_toml as read_toml_file
 
 SWEEP_KEYS = {"scenario", "cases", "seeds", "set", "grid", "sample"}
 SAMPLE_KEYS = {"method", "n", "seed", "ranges"}
@@ -159,14 +158,7 @@ def only_table(data: dict, origin: str, name: str, allowed: set) -> dict:
 
 def read_toml(path: Path, what: str) -> dict:
     """A study file's TOML; a missing, unreadable or invalid file is one SweepError naming it."""
-    try:
-        return tomllib.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError:
-        raise SweepError(f"{what} file {path} not found") from None
-    except OSError as exc:
-        raise SweepError(f"cannot read {what} file {path}: {exc.strerror}") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    return read_toml_file(path, what, SweepError)
 
 
 def load_sweep(path: str | Path, fmu_dir=None) -> Sweep:
