@@ -25,11 +25,12 @@ CSV_PLACEHOLDER = "<csv>"   # replaced by the path of a road CSV file written by
 # static Python logger per process: the last one registered receives the messages of every instance.
 # So all instances of every test module share this one callback, kept alive for the whole session, and
 # messages are routed by the instance name the FMU passes with each message.
-_LOG: list[tuple[str, int, str]] = []
+_LOG: list[tuple[str, int, str, str]] = []   # (instance name, status, category, message)
 
 
 def _log(env, instance, status, category, message):
     _LOG.append((instance.decode("utf-8", "replace") if instance else "", status,
+                 category.decode("utf-8", "replace") if category else "",
                  message.decode("utf-8", "replace") if message else ""))
 
 
@@ -66,7 +67,7 @@ class Instance:
 
     @property
     def messages(self) -> list[tuple[int, str]]:
-        return [(status, text) for who, status, text in _LOG if who == self.instance_name]
+        return [(status, text) for who, status, _, text in _LOG if who == self.instance_name]
 
     def errors(self) -> list[str]:
         return [text for status, text in self.messages if status >= 3]

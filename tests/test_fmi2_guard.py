@@ -23,11 +23,10 @@ from ctypes import byref
 import pytest
 from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
-                       fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, fmi2LastSuccessfulTime, fmi2Terminated, free)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave, fmi2LastSuccessfulTime, fmi2Terminated
 
 import mrcosim.build as build
+from fmu_harness import _COUNT, _LOG, logging_callbacks   # the one logger callback of the process
 from mrcosim.build import INNER_SUFFIX, all_specs, content_guid
 
 OK, DISCARD, ERROR = 0, 2, 3
@@ -51,27 +50,6 @@ def unzipped(fmu_dir, tmp_path_factory):
                                                                           unzipdir=str(root / n))) for n in NAMES}
 
 
-# fmpy's logger proxy keeps one Python logger per process (see test_fmu_bad_input): one callback
-# for the module, messages routed by instance name.
-_LOG: list[tuple[str, int, str, str]] = []
-
-
-def _log(env, instance, status, category, message):
-    _LOG.append((instance.decode() if instance else "", status, category.decode() if category else "",
-                 message.decode("utf-8", "replace") if message else ""))
-
-
-_LOGGER = fmi2CallbackLoggerTYPE(_log)
-_COUNT = iter(range(1_000_000))
-
-
-def _callbacks():
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = _LOGGER
-    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-    addLoggerProxy(byref(callbacks))
-    return callbacks
 
 
 class Instance:
@@ -81,7 +59,7 @@ class Instance:
         self.label = f"g{next(_COUNT)}"
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=directory or default_dir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.label)
-        self._callbacks = _callbacks()
+        self._callbacks = logging_callbacks()   # the process's one logger (fmu_harness), routed by label
         self.fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
 
     def messages(self, status=None):
@@ -302,7 +280,7 @@ def test_last_successful_time_is_the_end_of_the_last_step(unzipped):
 def _raw_instantiate(unzipped, name, fmu_type, instance_name, guid=None):
     md, directory = unzipped[name]
     holder = FMU2Slave(guid=md.guid, unzipDirectory=directory, modelIdentifier=name, instanceName="holder")
-    callbacks = _callbacks()
+    callbacks = logging_callbacks()
     resources = f"file://{directory}/resources"
     component = holder.fmi2Instantiate(instance_name, fmu_type, (guid or md.guid).encode(), resources.encode(),
                                        byref(callbacks), False, True)
@@ -331,7 +309,7 @@ def test_a_missing_pythonfmu_binary_is_named_by_instantiate(unzipped, tmp_path):
     fmu = FMU2Slave(guid=md.guid, unzipDirectory=inst_dir, modelIdentifier="Road", instanceName="no_runtime")
     mark = len(_LOG)
     with pytest.raises(Exception, match="Failed to instantiate"):
-        fmu.instantiate(callbacks=_callbacks(), loggingOn=True)
+        fmu.instantiate(callbacks=logging_callbacks(), loggingOn=True)
     said = [m for who, s, c, m in _LOG[mark:] if who == "no_runtime"]
     assert len(said) == 1 and f"Road{INNER_SUFFIX}.so" in said[0] and "LD_LIBRARY_PATH" in said[0], said
     fmu.freeLibrary()

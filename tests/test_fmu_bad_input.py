@@ -59,7 +59,7 @@ class Instance:
 
     @property
     def messages(self) -> list[tuple[int, str]]:
-        return [(status, text) for who, status, text in _LOG if who == self.instance_name]
+        return [(status, text) for who, status, _, text in _LOG if who == self.instance_name]
 
     def set(self, **values):
         for name, value in values.items():
