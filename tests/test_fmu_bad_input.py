@@ -26,6 +26,7 @@ from fmpy.fmi2 import FMU2Slave
 from fmu_harness import _COUNT, _LOG, logging_callbacks   # the one logger callback of the process
 from mrcosim.build import all_specs
 from mrcosim.physics import damper
+from mrcosim.spec import NOMINAL_INPUTS
 
 SPECS = all_specs()
 ERROR, FATAL = 3, 4
@@ -85,14 +86,7 @@ class Instance:
         self.fmu.freeInstance()
 
 
-# Finite inputs of a normal step for each FMU with inputs (SI).
-GOOD_INPUTS = {
-    "Vehicle": {"road_height": 0.01, "road_velocity": 0.1, "damper_force": 80.0,
-                "damper_force_velocity_gradient": 1500.0},
-    "Damper": {"suspension_deflection": 0.002, "suspension_velocity": 0.05, "current": 0.2},
-    "Controller": {"body_acceleration": 0.8, "body_velocity": 0.12, "wheel_velocity": -0.05,
-                   "suspension_deflection": 0.004, "suspension_velocity": 0.17},
-}
+GOOD_INPUTS = NOMINAL_INPUTS   # finite inputs of a normal step for each FMU with inputs (mrcosim.spec)
 NON_FINITE_CASES = [(name, var.name, value)
                     for name in sorted(SPECS) for var in SPECS[name].by_causality("input")
                     for value in (math.nan, math.inf)]

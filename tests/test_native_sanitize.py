@@ -32,6 +32,7 @@ from fmpy import read_model_description
 from mrcosim.build import all_specs
 from mrcosim.native import toolchain
 from mrcosim.physics import limits
+from mrcosim.spec import NOMINAL_INPUTS
 
 SCRIPT_HOST = Path(toolchain.__file__).parent / "fmu_script_host.c"
 SPECS = all_specs()
@@ -57,15 +58,13 @@ VARIANTS = {
     "Controller": [(law, {"variant": law}) for law in SPECS["Controller"].variants],
     "Actuator": [("default", {"cycles_per_level": 1})],
 }
-INPUTS = {   # two sets of finite inputs, alternated between steps
-    "Vehicle": ({"road_height": 0.01, "road_velocity": 0.1, "damper_force": 80.0,
-                 "damper_force_velocity_gradient": 1500.0},
+INPUTS = {   # two sets of finite inputs, alternated between steps: the nominal one (mrcosim.spec) and another
+    "Vehicle": (NOMINAL_INPUTS["Vehicle"],
                 {"road_height": -0.004, "road_velocity": -0.3, "damper_force": -250.0,
                  "damper_force_velocity_gradient": 900.0}),
-    "Damper": ({"suspension_deflection": 0.002, "suspension_velocity": 0.05, "current": 0.2},
+    "Damper": (NOMINAL_INPUTS["Damper"],
                {"suspension_deflection": -0.003, "suspension_velocity": -0.2, "current": 0.7}),  # 0.7 A: clamped
-    "Controller": ({"body_acceleration": 0.8, "body_velocity": 0.12, "wheel_velocity": -0.05,
-                    "suspension_deflection": 0.004, "suspension_velocity": 0.17},
+    "Controller": (NOMINAL_INPUTS["Controller"],
                    {"body_acceleration": -1.5, "body_velocity": -0.2, "wheel_velocity": 0.3,
                     "suspension_deflection": -0.002, "suspension_velocity": -0.4}),
 }

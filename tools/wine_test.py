@@ -31,6 +31,7 @@ from fmpy import read_model_description
 
 from mrcosim.build import all_specs, build_all
 from mrcosim.native import toolchain
+from mrcosim.spec import NOMINAL_INPUTS
 
 SCRIPT_HOST = Path(toolchain.__file__).parent / "fmu_script_host.c"
 CSV = "distance,height\n0,0\n0.5,0.002\n1.0,-0.001\n2.5,0.004\n"
@@ -43,13 +44,6 @@ VARIANTS = {
                ("bingham", {"variant": "bingham"}), ("linear", {"variant": "linear"})],
     "Controller": [(law, {"variant": law}) for law in all_specs()["Controller"].variants],
     "Actuator": [("default", {})],
-}
-INPUTS = {
-    "Vehicle": {"road_height": 0.01, "road_velocity": 0.1, "damper_force": 80.0,
-                "damper_force_velocity_gradient": 1500.0},
-    "Damper": {"suspension_deflection": 0.002, "suspension_velocity": 0.05, "current": 0.2},
-    "Controller": {"body_acceleration": 0.8, "body_velocity": 0.12, "wheel_velocity": -0.05,
-                   "suspension_deflection": 0.004, "suspension_velocity": 0.17},
 }
 
 
@@ -140,7 +134,7 @@ def main(argv=None) -> int:
                     vals = {k: (v.replace("{csv}", csv_path) if isinstance(v, str) else v) for k, v in values.items()}
                     start = time.perf_counter()
                     done = subprocess.run([*host_cmd, md.guid, "file:///nonexistent",
-                                           *commands(md, vals, INPUTS.get(name, {}))],
+                                           *commands(md, vals, NOMINAL_INPUTS.get(name, {}))],
                                           capture_output=True, text=True, env=env, timeout=600)
                     return done, time.perf_counter() - start
                 win, win_s = run([wine, str(win_host), "--library", windows_path(folder / "binaries" / "win64" /

@@ -289,3 +289,13 @@ ACTUATOR = ComponentSpec(
 )
 
 COMPONENTS = (ROAD, VEHICLE, DAMPER, CONTROLLER, ACTUATOR)
+
+NOMINAL_INPUTS = {
+    "Vehicle": {"road_height": 0.01, "road_velocity": 0.1, "damper_force": 80.0,
+                "damper_force_velocity_gradient": 1500.0},
+    "Damper": {"suspension_deflection": 0.002, "suspension_velocity": 0.05, "current": 0.2},
+    "Controller": {"body_acceleration": 0.8, "body_velocity": 0.12, "wheel_velocity": -0.05,
+                   "suspension_deflection": 0.004, "suspension_velocity": 0.17},
+}
+"""One finite, ordinary value of every input of each FMU that has inputs (SI, the ports' units): what a
+test or a tool sets for a normal step (the bad-input tests, the sanitizer runs, the wine comparison)."""
