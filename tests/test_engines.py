@@ -194,3 +194,19 @@ def test_a_sweep_set_to_the_container_engine_gives_the_masters_kpis(native_fmu_d
         return [{k: v for k, v in r.items() if k.startswith("rms_") or k in ("case", "seed")} for r in outcome.rows]
     master, container = sweep("master"), sweep("container")
     assert container == master and len(master) == 4
+
+
+def test_the_engines_container_holds_this_platforms_binaries_only(native_fmu_dir):
+    from fmpy import platform
+    scenario = load_scenario(SCENARIOS / "paper-table4.toml", SHORT["paper-table4"] + [CONTAINER])
+    _, plans = prepare(scenario, native_fmu_dir)
+    container = plans[0][2]
+    container.initialize()
+    try:
+        folder = Path(container.container.path)
+        binaries = [p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file() and "binaries" in p.parts]
+        assert binaries and all(f"binaries/{platform}/" in b for b in binaries)
+        # the container's binary and each of the four FMUs'
+        assert len({b.split("/binaries/")[0] if "/binaries/" in b else "" for b in binaries}) == 5
+    finally:
+        container.terminate()

@@ -115,7 +115,9 @@ class ContainerError(ValueError):
     """The container cannot be built from this scenario case."""
 
 
-def _binaries() -> dict[str, bytes]:
+def _binaries(platforms=("linux64", "win64", "darwin64"), required=("linux64",)) -> dict[str, bytes]:
+    """fmpy's container binaries of ``platforms`` (FMI platform folders); a ``required`` one missing is an
+    error. darwin64 is one universal dylib made from fmpy's two macOS builds."""
     import fmpy.container_fmu as cf
     from ..native.toolchain import write_fat_macho
     src = Path(cf.__file__).parent / "binaries"
@@ -123,16 +125,17 @@ def _binaries() -> dict[str, bytes]:
     for tuple_, fmi2, lib in (("x86_64-linux", "linux64", "container_fmu.so"),
                               ("x86_64-windows", "win64", "container_fmu.dll")):
         path = src / tuple_ / lib
-        if path.is_file():
+        if fmi2 in platforms and path.is_file():
             out[f"binaries/{fmi2}/{lib}"] = path.read_bytes()
     slices = [src / t / "container_fmu.dylib" for t in ("x86_64-darwin", "aarch64-darwin")]
-    present = [p.read_bytes() for p in slices if p.is_file()]
+    present = [p.read_bytes() for p in slices if "darwin64" in platforms and p.is_file()]
     if len(present) == 2:
         out["binaries/darwin64/container_fmu.dylib"] = write_fat_macho(present)
     elif present:
         out["binaries/darwin64/container_fmu.dylib"] = present[0]
-    if "binaries/linux64/container_fmu.so" not in out:
-        raise ContainerError(f"fmpy's container binary {src / 'x86_64-linux'} is missing")
+    for fmi2 in required:
+        if not any(name.startswith(f"binaries/{fmi2}/") for name in out):
+            raise ContainerError(f"fmpy's container binary for {fmi2} is missing in {src}")
     return out
 
 
@@ -142,6 +145,13 @@ def _fmt(var, value) -> str:
     if var.type == "Boolean":
         return "true" if value else "false"
     return str(int(value)) if var.type == "Integer" else str(value)
+
+
+def _binary_platform(name: str) -> str | None:
+    """The FMI platform folder of an archive entry under ``binaries/`` (the container's or a nested FMU's);
+    None for any other entry."""
+    parts = name.split("/")
+    return next((parts[i + 1] for i, part in enumerate(parts[:-2]) if part == "binaries"), None)
 
 
 def transfer_order(cosim) -> list[tuple]:
@@ -303,14 +313,17 @@ def write_container(cosim, out, *, step: float, stop: float, description: str, p
                     unpacked: bool = False) -> Path:
     """The container FMU of one prepared run (``mrcosim.master.run.prepare``): its FMUs, its parameter
     values, its coupling as the connection list (``transfer_order``); ``ports``: see ``_variables``.
-    ``unpacked``: ``out`` is a new folder holding the FMU's files, as an importer unpacks them (the
-    engine's container: no compression, no extraction, for a run of a few seconds)."""
+    ``unpacked``: ``out`` is a new folder holding the FMU's files, as an importer unpacks them, with the
+    binaries of this machine's platform only (the engine's container, written for each run: no
+    compression, no extraction, and a third of the bytes)."""
+    from fmpy import platform as this_platform
+    platforms = (this_platform,) if unpacked else ("linux64", "win64", "darwin64")
     variables = _variables(cosim, cosim.parameters, ports)
-    files: dict[str, bytes] = _binaries()
+    files: dict[str, bytes] = _binaries(platforms, required=platforms if unpacked else ("linux64",))
     for name, slave in cosim.slaves.items():
         with zipfile.ZipFile(slave.path) as zf:
             for item in zf.namelist():
-                if not item.endswith("/"):
+                if not item.endswith("/") and _binary_platform(item) in (None, *platforms):
                     files[f"resources/{name}/{item}"] = zf.read(item)
     # a Python-flavour FMU needs its CPython (needsExecutionTool="true"); the container needs what they need
     needs_tool = any(slave.md.coSimulation.needsExecutionTool for slave in cosim.slaves.values())
