@@ -204,7 +204,8 @@ def test_the_engines_container_holds_this_platforms_binaries_only(native_fmu_dir
     container.initialize()
     try:
         folder = Path(container.container.path)
-        binaries = [p.relative_to(folder).as_posix() for p in folder.rglob("*") if p.is_file() and "binaries" in p.parts]
+        binaries = [p.relative_to(folder).as_posix() for p in folder.rglob("*")
+                    if p.is_file() and "binaries" in p.parts]
         assert binaries and all(f"binaries/{platform}/" in b for b in binaries)
         # the container's binary and each of the four FMUs'
         assert len({b.split("/binaries/")[0] if "/binaries/" in b else "" for b in binaries}) == 5
