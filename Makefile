@@ -18,8 +18,10 @@ venv: $(STAMP)
 build: $(STAMP)
 	$(BIN)/mrcosim build --kind all
 
+# The main job builds the native binaries of this machine only, and reuses every binary whose inputs are
+# unchanged (`make build` or `mrcosim build` makes all three platforms).
 run: $(STAMP)
-	$(BIN)/mrcosim build --kind all
+	$(BIN)/mrcosim build --kind all --platform this
 	$(BIN)/mrcosim catalogue
 	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4
 

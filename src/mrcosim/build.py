@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import hashlib
 import io
+import json
 import re
 import shutil
 import subprocess
@@ -475,15 +476,65 @@ def build_python_fmu(spec: ComponentSpec, out_dir: Path) -> Path:
     files = _resource_files(spec)
     files.update(_binaries(spec))
     guid = content_guid(spec, files)
-    files[f"binaries/linux64/{spec.name}.so"] = _guard_binary(spec, guid)
+    target = out_dir / f"{spec.name}.fmu"
+    guard = f"binaries/linux64/{spec.name}.so"
+    # the guard's inputs: its GUID (a digest of its source and table), the compiler, and build.py (its flags)
+    keys = {guard: _binary_key("guard", guid, _compiler_identity(), Path(__file__).read_bytes())}
+    files[guard] = _previous_binaries(target, keys).get(guard) or _guard_binary(spec, guid)
     files["modelDescription.xml"] = model_description(spec, guid)
-    return _write_archive(files, out_dir / f"{spec.name}.fmu")
+    return _write_archive(files, target, keys)
 
 
-def _write_archive(files: dict[str, bytes], target: Path) -> Path:
-    """Zip ``files`` in name order with fixed timestamps; written to a .part file, then renamed."""
+def _compiler_identity() -> str:
+    """The host C compiler the guard is built with: its path and its version line."""
+    cc = shutil.which("cc") or shutil.which("gcc") or ""
+    if not cc:
+        return ""
+    done = subprocess.run([cc, "--version"], capture_output=True, text=True)
+    return cc + "\n" + (done.stdout.splitlines() or [""])[0]
+
+
+BUILD_KEYS = b"mrcosim-build-keys:"   # zip comment: binary entry -> digest of what it was compiled from
+
+
+def _binary_key(*parts: bytes | str) -> str:
+    digest = hashlib.sha256()
+    for part in parts:
+        data = part.encode("utf-8") if isinstance(part, str) else part
+        digest.update(len(data).to_bytes(8, "little"))   # length-prefixed: no two part lists collide
+        digest.update(data)
+    return digest.hexdigest()
+
+
+def _previous_binaries(target: Path, keys: dict[str, str]) -> dict[str, bytes]:
+    """The binaries of the archive already at ``target`` that were compiled from the same inputs.
+
+    An archive records, in its zip comment, each binary's key (the digest of its sources, the compiler
+    and the flags: ``_binary_key``); a binary is reused only when its recorded key equals the key it
+    would be built with now, so a rebuild gives the same bytes as a build from scratch. Anything
+    unreadable counts as no previous archive.
+    """
+    try:
+        with zipfile.ZipFile(target) as zf:
+            if not zf.comment.startswith(BUILD_KEYS):
+                return {}
+            recorded = json.loads(zf.comment[len(BUILD_KEYS):])
+            names = set(zf.namelist())
+            return {name: zf.read(name) for name, key in keys.items()
+                    if name in names and recorded.get(name) == key}
+    except (OSError, ValueError, zipfile.BadZipFile):
+        return {}
+
+
+def _write_archive(files: dict[str, bytes], target: Path, keys: dict[str, str] | None = None) -> Path:
+    """Zip ``files`` in name order with fixed timestamps; written to a .part file, then renamed.
+
+    ``keys``: binary entry -> build key, recorded in the zip comment for ``_previous_binaries``.
+    """
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
+        if keys:
+            zf.comment = BUILD_KEYS + json.dumps(keys, sort_keys=True, separators=(",", ":")).encode("ascii")
         for name in sorted(files):
             info = zipfile.ZipInfo(name, date_time=ZIP_DATE)
             info.compress_type = zipfile.ZIP_DEFLATED
@@ -497,6 +548,15 @@ def _write_archive(files: dict[str, bytes], target: Path) -> Path:
 
 
 NATIVE_PLATFORMS = ("linux64", "win64", "darwin64")
+
+
+def this_platform() -> str:
+    """The FMI 2.0 platform folder of the machine running this (``mrcosim build --platform this``)."""
+    if sys.platform.startswith("win"):
+        return "win64"
+    if sys.platform == "darwin":
+        return "darwin64"
+    return "linux64"
 
 
 def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT, kind: str = DEFAULT_KIND,
@@ -627,7 +687,13 @@ def build_native_fmu(spec: ComponentSpec, out_dir: Path, platforms: tuple[str, .
     guid = native_guid(spec, archive(ZERO_GUID))
     files = archive(guid)
     sources = {n[len("sources/"):]: d for n, d in files.items() if n.startswith("sources/")}
+    from .native import toolchain
+    sources_key = _binary_key(*(part for name in sorted(sources) for part in (name, sources[name])))
+    keys = {f"binaries/{platform}/{spec.name}{LIBRARY_SUFFIX[platform]}":
+            _binary_key("native", platform, sources_key, toolchain.fingerprint()) for platform in platforms}
+    target = Path(out_dir) / f"{spec.name}.fmu"
+    previous = _previous_binaries(target, keys)
     for platform in platforms:
-        files[f"binaries/{platform}/{spec.name}{LIBRARY_SUFFIX[platform]}"] = \
-            _compile_native(sources, platform, spec.name)
-    return _write_archive(files, Path(out_dir) / f"{spec.name}.fmu")
+        name = f"binaries/{platform}/{spec.name}{LIBRARY_SUFFIX[platform]}"
+        files[name] = previous.get(name) or _compile_native(sources, platform, spec.name)
+    return _write_archive(files, target, keys)

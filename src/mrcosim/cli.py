@@ -14,11 +14,12 @@ from .errors import UserError
 
 
 def cmd_build(args) -> int:
-    from .build import DEFAULT_KIND, BuildError, build_all
+    from .build import DEFAULT_KIND, NATIVE_PLATFORMS, BuildError, build_all, this_platform
     from fmpy.validation import validate_fmu
     kind = args.kind or DEFAULT_KIND
+    platforms = tuple(dict.fromkeys(this_platform() if p == "this" else p for p in args.platform or NATIVE_PLATFORMS))
     try:
-        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind)
+        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind, platforms)
     except BuildError as exc:
         raise UserError(str(exc)) from None
     failed = 0
@@ -64,6 +65,10 @@ def make_parser() -> argparse.ArgumentParser:
                    help="native: C99, no Python needed; python: the pythonfmu flavour; all: both, each into "
                         "OUT/<kind> (default: the default kind, mrcosim.build.DEFAULT_KIND)")
     p.add_argument("--out", help="output folder (default: build/fmus/<kind>; with --kind all the parent of both)")
+    p.add_argument("--platform", action="append", choices=("linux64", "win64", "darwin64", "this"),
+                   help="native binaries for this platform only (repeatable; 'this': the machine's own; "
+                        "default: linux64, win64 and darwin64). A binary whose sources, compiler and flags "
+                        "are unchanged is taken from the FMU already there, not compiled again")
     p.set_defaults(func=cmd_build)
     p = sub.add_parser("catalogue", help="list the FMUs with their ports and variants")
     p.set_defaults(func=cmd_catalogue)

@@ -90,6 +90,20 @@ def zig_command() -> list[str]:
     return [sys.executable, "-m", "ziglang"]
 
 
+def fingerprint() -> str:
+    """What a binary built here depends on besides its sources: this module (targets, flags) and zig's version.
+
+    ``mrcosim.build`` reuses a binary only when this and the sources are unchanged.
+    """
+    import hashlib
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        zig = version("ziglang")
+    except PackageNotFoundError:
+        zig = "none"
+    return hashlib.sha256(Path(__file__).read_bytes() + b"\0ziglang " + zig.encode()).hexdigest()
+
+
 def host_cc() -> str:
     cc = os.environ.get("CC") or shutil.which("cc") or shutil.which("gcc")
     if not cc:
