@@ -26,7 +26,7 @@ master_run = importlib.import_module("mrcosim.master.run")
 
 
 def _csv_before(path: Path, columns) -> None:
-    """The CSV writer before issue 9 part 5: the same bytes, one numpy-scalar repr at a time."""
+    """The CSV writer before issue 9 part 5: one numpy-scalar repr at a time (the same numbers)."""
     names = list(columns)
     data = np.column_stack([columns[n] for n in names]) if columns["time"].size else np.empty((0, len(names)))
     with open(path, "w", encoding="utf-8", newline="\n") as f:

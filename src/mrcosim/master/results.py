@@ -60,19 +60,16 @@ TABLE_KPIS = ("rms_body_acceleration", "rms_body_acceleration_wk", "rms_suspensi
 
 
 def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
-    """Values as ``repr(float)`` (the shortest text that reads back to the same double)."""
+    """The cross-check CSV: a quoted header, then every value as the shortest text that reads back to the
+    same double (Arrow's compiled writer: about a fifth of the cost of formatting with ``repr`` here,
+    tools/bench_write.py)."""
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
     names = list(columns)
-    data = np.column_stack([np.asarray(columns[n], dtype=float) for n in names]) if len(columns["time"]) \
-        else np.empty((0, len(names)))
-    # One %-format per block of rows over Python floats: "%r" is repr(float), the text stays the same, and the
-    # per-value work is left to C (repr itself is most of what remains: ~0.3 us per value).
-    row = ",".join(["%r"] * len(names)) + "\n"
-    block = 2048
-    with open(path, "w", encoding="utf-8", newline="\n") as f:
-        f.write(",".join(f'"{n}"' for n in names) + "\n")
-        for start in range(0, data.shape[0], block):
-            chunk = data[start:start + block]
-            f.write((row * chunk.shape[0]) % tuple(chunk.ravel().tolist()))
+    table = pa.table({f"c{i}": np.asarray(columns[n], dtype=float) for i, n in enumerate(names)})
+    with open(path, "wb") as f:
+        f.write((",".join(f'"{n}"' for n in names) + "\n").encode("utf-8"))
+        pa_csv.write_csv(table, f, write_options=pa_csv.WriteOptions(include_header=False))
 
 
 def write_mat(path: Path, columns: dict[str, np.ndarray], meta: dict) -> None:
