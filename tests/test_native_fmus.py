@@ -206,7 +206,7 @@ def test_serialized_state_continues_in_a_fresh_instance(unzipped, road_csv, name
 @pytest.mark.parametrize("damage,words", [
     (lambda b: b"XXXXXXXX" + b[8:], ("no MRCOSIMS header",)),
     (lambda b: b[:40], ("truncated",)),
-    (lambda b: b[:16] + b"{0000" + b[21:], ("GUID",)),
+    (lambda b: b[:48] + b"{0000" + b[53:], ("GUID",)),
     (lambda b: b[:-1], ("says", "bytes")),
 ], ids=["magic", "truncated", "guid", "size"])
 def test_damaged_serialized_state_is_refused(unzipped, damage, words):

@@ -351,3 +351,285 @@ def test_invalid_parameter_is_refused_at_exit_initialization(hosts, csv_dir, nam
     _, log = _run(exe, md, s.commands)
     refusals = [line for line in log.splitlines() if line.startswith("[host|3|") and all(w in line for w in words)]
     assert refusals, log[-3000:]
+
+
+# ------------------------------------------------------------------ FMU states nobody can forge (issue 16.4)
+#
+# The state format of native/fmi2/state.h, read here only to craft states: the header's offsets, the
+# body's layer fields, then the values in value-reference order and the model's bytes.
+
+ST_INSTANTIATED, ST_INIT, ST_STEP, ST_TERMINATED, ST_ERROR, ST_FATAL = 1, 2, 4, 8, 16, 32
+AT_VERSION, AT_HEADER_SIZE, AT_ID, AT_GUID, AT_TOTAL, AT_SUM, HEADER = 8, 12, 16, 48, 88, 96, 104
+AT_NVARS, AT_CODE, AT_SET_UP, AT_STALE, AT_TIME, AT_LAST, AT_VALUES = 104, 108, 112, 116, 120, 128, 136
+
+
+def _fnv1a(data: bytes, h: int = 0xCBF29CE484222325) -> int:
+    for byte in data:
+        h = ((h ^ byte) * 0x100000001B3) & 0xFFFFFFFFFFFFFFFF
+    return h
+
+
+def _sealed(state: bytes | bytearray) -> bytes:
+    """state with its total size and checksum made right again (a forger's state)."""
+    b = bytearray(state)
+    b[AT_TOTAL:AT_TOTAL + 8] = len(b).to_bytes(8, "little")
+    b[AT_SUM:AT_SUM + 8] = _fnv1a(bytes(b[:AT_SUM]) + bytes(b[HEADER:])).to_bytes(8, "little")
+    return bytes(b)
+
+
+def _with(state: bytes, at: int, fmt: str, value) -> bytes:
+    import struct
+    b = bytearray(state)
+    struct.pack_into("<" + fmt, b, at, value)
+    return bytes(b)
+
+
+def _value_offsets(md, state: bytes) -> dict[str, tuple[int, str]]:
+    """variable name -> (offset of its value, type); then "<model>" -> offset of the model's size."""
+    at, found = AT_VALUES, {}
+    for var in sorted(md.modelVariables, key=lambda v: v.valueReference):
+        found[var.name] = (at, var.type)
+        at += 8 if var.type == "Real" else 4 + int.from_bytes(state[at:at + 4], "little") if var.type == "String" else 4
+    found["<model>"] = (at, "model")
+    return found
+
+
+def _crafted(md, fresh: bytes, run: bytes, other_name: str) -> dict[str, bytes]:
+    """Sealed states this FMU never wrote, each inconsistent in one way. fresh: a state taken right after
+    fmi2SetupExperiment (model not set up); run: one taken after steps (model set up)."""
+    nan, inf = float("nan"), float("inf")
+    cases = {f"code-{code}": _sealed(_with(fresh, AT_CODE, "i", code))
+             for code in (0, 3, ST_FATAL, -1, 1 << 20)}
+    cases.update({
+        "stepComplete-model-not-set-up": _sealed(_with(fresh, AT_CODE, "i", ST_STEP)),
+        "terminated-model-not-set-up": _sealed(_with(fresh, AT_CODE, "i", ST_TERMINATED)),
+        "instantiated-model-set-up": _sealed(_with(run, AT_CODE, "i", ST_INSTANTIATED)),
+        "set_up-0-with-model-bytes": _sealed(_with(run, AT_SET_UP, "i", 0)),
+        "set_up-2": _sealed(_with(run, AT_SET_UP, "i", 2)),
+        "outputs_stale-7": _sealed(_with(run, AT_STALE, "i", 7)),
+        "time-nan": _sealed(_with(run, AT_TIME, "d", nan)),
+        "last-time-inf": _sealed(_with(run, AT_LAST, "d", inf)),
+        "n-variables+1": _sealed(_with(run, AT_NVARS, "I", len(md.modelVariables) + 1)),
+        "version-1": _sealed(_with(run, AT_VERSION, "I", 1)),
+        "version-3": _sealed(_with(run, AT_VERSION, "I", 3)),
+        "header-size": _sealed(_with(run, AT_HEADER_SIZE, "I", HEADER + 8)),
+        "identifier": _sealed(run[:AT_ID] + other_name.encode().ljust(32, b"\0") + run[AT_ID + 32:]),
+        "guid": _sealed(run[:AT_GUID + 1] + bytes([run[AT_GUID + 1] ^ 1]) + run[AT_GUID + 2:]),
+        "magic": _sealed(b"MRCOSIMX" + run[8:]),
+        "padded": _sealed(run + b"\0"),
+        "total-size-lies": _with(run, AT_TOTAL, "Q", len(run) - 1)[:-1],
+    })
+    offsets = _value_offsets(md, run)
+    model_at = offsets["<model>"][0]
+    model_size = int.from_bytes(run[model_at:model_at + 8], "little")
+    cases["model-size+1"] = _sealed(_with(run, model_at, "Q", model_size + 1))
+    strings = [(name, at) for name, (at, kind) in offsets.items() if kind == "String"]
+    if strings:
+        name, at = strings[0]
+        cases["string-length-huge"] = _sealed(_with(run, at, "I", 0xFFFFFFF0))
+        text = run[at + 4:at + 4 + int.from_bytes(run[at:at + 4], "little")]
+        body = lambda t: _sealed(run[:at] + len(t).to_bytes(4, "little") + t + run[at + 4 + len(text):])  # noqa: E731
+        cases["string-with-nul"] = body(b"a\0b")
+        cases["string-not-utf8"] = body(b"\xff\xfe")
+    return cases
+
+
+def _crafted_model_parts(md, run: bytes) -> dict[str, bytes]:
+    """Sealed states whose format is right but whose model bytes are not the model's: the model
+    refuses them when the state is set (only it knows its layout)."""
+    model_at = _value_offsets(md, run)["<model>"][0]
+    model_size = int.from_bytes(run[model_at:model_at + 8], "little")
+    if not model_size:
+        return {}
+    return {"model-bytes-1": _sealed(_with(run, model_at, "Q", model_size - 1)[:-1]),
+            "model-bytes+8": _sealed(_with(run, model_at, "Q", model_size + 8) + bytes(8))}
+
+
+def _saved_states(exe, md, csv_dir: Path, folder: Path, name: str) -> tuple[bytes, bytes]:
+    """(fresh, run): serialized states of name's first variant, as the FMU writes them."""
+    params = dict(VARIANTS[name][0][1])
+    first = INPUTS.get(name, ({},))[0]
+    fresh, run = folder / f"{name}-fresh.state", folder / f"{name}-run.state"
+    s = Script(md, csv_dir).add("inst", "setup=0", "sget", "ser", f"save={fresh}", "sfree", "free")
+    s.initialized(params, first).add("steps=5,0.001", "sget", "ser", f"save={run}", "sfree", "free")
+    _run(exe, md, s.commands)
+    return fresh.read_bytes(), run.read_bytes()
+
+
+STATE_RANDOM_CASES = 48   # per FMU and kind: seeded, so a failure names a reproducible case
+
+
+@pytest.mark.parametrize("name", FMU_NAMES)
+def test_damaged_and_crafted_serialized_states_are_refused(hosts, csv_dir, tmp_path, name):
+    import random
+    exe, md, _ = hosts[name]
+    fresh, run = _saved_states(exe, md, csv_dir, tmp_path, name)
+    rng = random.Random(f"state-{name}")
+    other = next(n for n in FMU_NAMES if n != name)
+    refused = {f"crafted-{k}": v for k, v in _crafted(md, fresh, run, other).items()}
+    for bit in sorted(rng.sample(range(8 * len(run)), STATE_RANDOM_CASES)):
+        flipped = bytearray(run)
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        refused[f"flip-bit-{bit}"] = bytes(flipped)
+    for n in sorted({0, 1, 7, 8, 9, HEADER - 1, HEADER, HEADER + 1, AT_VALUES, len(run) // 2, len(run) - 9,
+                     len(run) - 8, len(run) - 1}):
+        refused[f"truncated-to-{n}"] = run[:n]
+    # sealed flips in the body pass the checksum: refused, or accepted and then harmless
+    either = {}
+    for bit in sorted(rng.sample(range(8 * HEADER, 8 * len(run)), STATE_RANDOM_CASES)):
+        flipped = bytearray(run)
+        flipped[bit // 8] ^= 1 << (bit % 8)
+        either[f"sealed-flip-bit-{bit}"] = _sealed(flipped)
+    params = dict(VARIANTS[name][0][1])
+    first = INPUTS.get(name, ({},))[0]
+    s = Script(md, csv_dir).initialized(params, first)
+    refused_when_set = {f"crafted-{k}": v for k, v in _crafted_model_parts(md, run).items()}
+    for case, data in {**refused, **refused_when_set, **either}.items():
+        path = tmp_path / f"{case}.state"
+        path.write_bytes(data)
+        if case in refused:
+            s.add(f"load={path}", "deser!", "reset")
+        elif case in refused_when_set:
+            s.add(f"load={path}", "deser", "sset!", "sfree", "reset")
+        else:
+            s.add(f"load={path}", "deser?", "sset?", "steps=3,0.001?", "reset")
+    s.add(f"load={tmp_path / f'{name}-run.state'}", "deser", "sset", "steps=2,0.001", "sfree", "free")
+    rows, log = _run(exe, md, s.commands)
+    assert len(rows) >= 2   # the genuine state, restored after all that, still steps
+    assert "not a state this FMU can be in" in log   # the stepComplete-without-model case, in its words
+    assert "checksum mismatch" in log and "truncated" in log
+
+
+FOREIGN_HOST = r"""
+/* Two FMUs in one process: each one's in-memory and serialized states given to the other. */
+#include <dlfcn.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+#include "fmi2Functions.h"
+
+typedef struct {
+    fmi2InstantiateTYPE *instantiate; fmi2FreeInstanceTYPE *free_instance; fmi2SetupExperimentTYPE *setup;
+    fmi2EnterInitializationModeTYPE *enter; fmi2ExitInitializationModeTYPE *exit; fmi2ResetTYPE *reset;
+    fmi2DoStepTYPE *step; fmi2GetFMUstateTYPE *get; fmi2SetFMUstateTYPE *set; fmi2FreeFMUstateTYPE *free_state;
+    fmi2SerializedFMUstateSizeTYPE *size; fmi2SerializeFMUstateTYPE *serialize;
+    fmi2DeSerializeFMUstateTYPE *deserialize; fmi2Component c;
+} Fmu;
+
+static void logger(fmi2ComponentEnvironment e, fmi2String name, fmi2Status s, fmi2String cat, fmi2String msg, ...) {
+    va_list args; (void)e; va_start(args, msg);
+    fprintf(stderr, "[%s|%d|%s] ", name, (int)s, cat); vfprintf(stderr, msg, args); fputc('\n', stderr);
+    va_end(args);
+}
+
+static void *sym(void *lib, const char *name) {
+    void *p = dlsym(lib, name);
+    if (!p) { fprintf(stderr, "missing %s\n", name); exit(3); }
+    return p;
+}
+#define LOAD(f, name) do { void *p_ = sym(lib, #name); memcpy(&fmu->f, &p_, sizeof p_); } while (0)
+
+static int failures = 0;
+static void expect(int ok, const char *what) {
+    if (!ok) { fprintf(stderr, "UNEXPECTED: %s\n", what); failures++; }
+}
+
+static void open_fmu(Fmu *fmu, const char *path, const char *guid, const char *name) {
+    static const fmi2CallbackFunctions cb = {logger, calloc, free, NULL, NULL};
+    void *lib = dlopen(path, RTLD_NOW | RTLD_LOCAL);
+    if (!lib) { fprintf(stderr, "dlopen: %s\n", dlerror()); exit(3); }
+    LOAD(instantiate, fmi2Instantiate); LOAD(free_instance, fmi2FreeInstance); LOAD(setup, fmi2SetupExperiment);
+    LOAD(enter, fmi2EnterInitializationMode); LOAD(exit, fmi2ExitInitializationMode); LOAD(reset, fmi2Reset);
+    LOAD(step, fmi2DoStep); LOAD(get, fmi2GetFMUstate); LOAD(set, fmi2SetFMUstate);
+    LOAD(free_state, fmi2FreeFMUstate); LOAD(size, fmi2SerializedFMUstateSize);
+    LOAD(serialize, fmi2SerializeFMUstate); LOAD(deserialize, fmi2DeSerializeFMUstate);
+    fmu->c = fmu->instantiate(name, fmi2CoSimulation, guid, "file:///nonexistent", &cb, fmi2False, fmi2False);
+    if (!fmu->c) exit(3);
+}
+
+static void initialized(Fmu *f) {
+    expect(f->reset(f->c) == fmi2OK && f->setup(f->c, fmi2False, 0, 0, fmi2False, 0) == fmi2OK &&
+           f->enter(f->c) == fmi2OK && f->exit(f->c) == fmi2OK, "initialization with the start values");
+}
+
+int main(int argc, char **argv) {
+    Fmu a, b;
+    fmi2FMUstate sa = NULL, sb = NULL, held;
+    size_t n = 0;
+    unsigned char junk[256];
+    if (argc != 5) return 2;
+    open_fmu(&a, argv[1], argv[2], "a");
+    open_fmu(&b, argv[3], argv[4], "b");
+    initialized(&a); initialized(&b);
+    expect(a.get(a.c, &sa) == fmi2OK && b.get(b.c, &sb) == fmi2OK, "each FMU's own state");
+    expect(b.set(b.c, sa) == fmi2Error, "b refuses a's in-memory state");
+    initialized(&b);
+    held = sa;
+    expect(b.free_state(b.c, &held) == fmi2Error && held == sa, "b does not free a's state");
+    initialized(&b);
+    expect(b.size(b.c, sa, &n) == fmi2Error, "b does not size a's state");
+    initialized(&b);
+    held = sa;
+    expect(b.get(b.c, &held) == fmi2Error && held == sa, "b does not overwrite a's state");
+    initialized(&b);
+    memset(junk, 0, sizeof junk);
+    expect(b.set(b.c, junk) == fmi2Error, "b refuses a pointer to zeros");
+    initialized(&b);
+    expect(a.size(a.c, sa, &n) == fmi2OK, "a sizes its own state");
+    {
+        char *bytes = malloc(n);
+        fmi2FMUstate from_a = NULL;
+        expect(bytes && a.serialize(a.c, sa, bytes, n) == fmi2OK, "a serializes its own state");
+        expect(b.deserialize(b.c, bytes, n, &from_a) == fmi2Error && from_a == NULL, "b refuses a's bytes");
+        free(bytes);
+    }
+    initialized(&b);
+    expect(b.set(b.c, sb) == fmi2OK && b.step(b.c, 0.0, 1e-3, fmi2True) == fmi2OK, "b still takes its own");
+    expect(a.set(a.c, sa) == fmi2OK && a.step(a.c, 0.0, 1e-3, fmi2True) == fmi2OK, "a still takes its own");
+    expect(a.free_state(a.c, &sa) == fmi2OK && b.free_state(b.c, &sb) == fmi2OK, "each frees its own");
+    a.free_instance(a.c); b.free_instance(b.c);
+    fprintf(stderr, "unexpected: %d\n", failures);
+    return failures ? 4 : 0;
+}
+"""
+
+
+@pytest.fixture(scope="module")
+def foreign_host(hosts, gcc, tmp_path_factory):
+    """(driver executable, FMU name -> (sanitized shared library, GUID))."""
+    root = tmp_path_factory.mktemp("foreign-states")
+    libraries = {}
+    for name in FMU_NAMES:
+        _, md, folder = hosts[name]
+        src = folder / "sources"
+        lib = root / f"{name}.so"
+        done = subprocess.run([gcc, *SANITIZE_FLAGS, "-shared", "-fPIC", "-Wl,-Bsymbolic", f"-I{src}", "-o", str(lib),
+                               *sorted(str(p) for p in src.glob("*.c")), "-lm"], capture_output=True, text=True)
+        assert done.returncode == 0, done.stderr[-3000:]
+        libraries[name] = (lib, md.guid)
+    (root / "foreign.c").write_text(FOREIGN_HOST, encoding="utf-8")
+    exe = root / "foreign"
+    include = hosts[FMU_NAMES[0]][2] / "sources"
+    flags = [f for f in SANITIZE_FLAGS if f != "-pedantic"]   # dlsym's void * -> function pointer
+    done = subprocess.run([gcc, *flags, f"-I{include}", "-o", str(exe), str(root / "foreign.c"), "-ldl"],
+                          capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return exe, libraries
+
+
+FOREIGN_PAIRS = [(a, b) for a in FMU_NAMES for b in FMU_NAMES if a != b]
+
+
+@pytest.mark.parametrize("source,target", FOREIGN_PAIRS, ids=[f"{a}-into-{b}" for a, b in FOREIGN_PAIRS])
+def test_a_state_of_another_fmu_type_is_refused(foreign_host, source, target):
+    exe, libraries = foreign_host
+    (lib_a, guid_a), (lib_b, guid_b) = libraries[source], libraries[target]
+    done = subprocess.run([str(exe), str(lib_a), guid_a, str(lib_b), guid_b], capture_output=True, text=True,
+                          env={**os.environ, **SANITIZER_ENV}, timeout=120)
+    found = [w for w in SANITIZER_WORDS if w in done.stderr]
+    assert not found, f"sanitizer findings {found}:\n{done.stderr[-4000:]}"
+    assert done.returncode == 0 and "unexpected: 0" in done.stderr, done.stderr[-3000:]
+    refusals = [line for line in done.stderr.splitlines() if line.startswith("[b|3|")]
+    assert any(f"the state is of FMU '{source}', not of {target}" in line for line in refusals), refusals
+    assert any("not an FMU state of an mrcosim FMU" in line for line in refusals), refusals

@@ -534,7 +534,7 @@ def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind:
 NATIVE_DIR = SRC / "native"
 FMI2_DIR = NATIVE_DIR / "fmi2"
 PHYSICS_DIR = NATIVE_DIR / "physics"
-FMI2_LAYER = ("fmi2_cs.c", "fmi2_common.h", "model.h")
+FMI2_LAYER = ("fmi2_cs.c", "fmi2_common.h", "model.h", "state.c", "state.h")
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _INCLUDE_RE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
 LIBRARY_SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}

@@ -12,7 +12,8 @@
  * usage: fmu_script_host [--library BINARY] GUID RESOURCE_URI COMMAND...
  *
  * Commands run in order; a trailing '!' means the call must be refused (status fmi2Error or worse, or
- * NULL from fmi2Instantiate); without it the call must succeed (fmi2OK or fmi2Warning).
+ * NULL from fmi2Instantiate), a trailing '?' that either outcome is fine (fuzzing: only a crash or
+ * a sanitizer report fails); without either the call must succeed (fmi2OK or fmi2Warning).
  *
  *   inst | inst=GUID        fmi2Instantiate ("host", logging on) with the GUID argument or another one
  *   log=0|1                 fmi2SetDebugLogging for all categories
@@ -28,6 +29,7 @@
  *   ser deser               serialize the held state into a buffer (size query, then serialize) /
  *                           deserialize the buffer into the held state (freed first)
  *   trunc=N flip=OFFSET     damage the buffer for deser: drop its last N bytes / invert one byte
+ *   save=PATH load=PATH     write the buffer to a file / replace it by a file's bytes (crafted states)
  *
  * The host tracks the communication point: setup sets it, each accepted step advances it, sset and
  * deser restore the value saved with the state. Rows use %.17g: bit-exact comparisons are possible.
@@ -328,6 +330,22 @@ static int run(Host *h, char *cmd, int *host_error) {
         h->buffer_size = n < h->buffer_size ? h->buffer_size - n : 0;
         return fmi2OK;
     }
+    if (strncmp(cmd, "save=", 5) == 0 || strncmp(cmd, "load=", 5) == 0) {
+        int saving = cmd[0] == 's';
+        FILE *f = fopen(cmd + 5, saving ? "wb" : "rb");
+        long n = 0;
+        if (!f) { fprintf(stderr, "%s: cannot open\n", cmd); return -1; }
+        if (saving) n = (long)fwrite(h->buffer, 1, h->buffer_size, f) == (long)h->buffer_size ? 0 : -1;
+        else if (fseek(f, 0, SEEK_END) != 0 || (n = ftell(f)) < 0 || fseek(f, 0, SEEK_SET) != 0) n = -1;
+        else {
+            free(h->buffer);
+            h->buffer = (char *)calloc(n ? (size_t)n : 1, 1);
+            h->buffer_size = (size_t)n;
+            n = h->buffer && fread(h->buffer, 1, h->buffer_size, f) == h->buffer_size ? 0 : -1;
+        }
+        fclose(f);
+        return n < 0 ? -1 : fmi2OK;
+    }
     if (strncmp(cmd, "flip=", 5) == 0) {
         size_t at = (size_t)strtoul(cmd + 5, NULL, 10);
         if (at >= h->buffer_size) return -1;
@@ -356,13 +374,13 @@ int main(int argc, char **argv) {
     h.resources = argv[first + 1];
     for (int a = first + 2; a < argc; a++) {
         size_t len = strlen(argv[a]);
-        int refused = len > 0 && argv[a][len - 1] == '!';
+        int refused = len > 0 && argv[a][len - 1] == '!', either = len > 0 && argv[a][len - 1] == '?';
         int host_error = 0, st;
-        if (refused) argv[a][len - 1] = '\0';
+        if (refused || either) argv[a][len - 1] = '\0';
         st = run(&h, argv[a], &host_error);
         if (st < 0) { fprintf(stderr, "command %d '%s': not understood here\n", a - first - 1, argv[a]); cleanup(&h); return 2; }
         if (host_error) { cleanup(&h); return host_error; }
-        if (refused ? st < fmi2Error : st > fmi2Warning) {
+        if (!either && (refused ? st < fmi2Error : st > fmi2Warning)) {
             fprintf(stderr, "command %d '%s%s': status %d, expected %s\n", a - first - 1, argv[a], refused ? "!" : "",
                     st, refused ? "a refusal (fmi2Error or worse)" : "fmi2OK or fmi2Warning");
             cleanup(&h);   /* so a leak report does not bury this message */

@@ -17,11 +17,10 @@
  *   non-finite input (naming the variable and the time), and an output that became non-finite;
  * - outputs are computed by the model after initialization and after each step, and again before
  *   a get when an input changed (direct feedthrough, as mrcosim.fmi_slave.SpecSlave does);
- * - FMU state: fmi2GetFMUstate/SetFMUstate/FreeFMUstate and serialization. A state holds every
- *   variable's value, the time, the state-machine state and the model's own state bytes; a
- *   restored state continues bit for bit. Serialized form: a header (magic, format version, the
- *   FMU's GUID, total size) checked on deserialization, then the same content in this platform's
- *   byte order;
+ * - FMU state: fmi2GetFMUstate/SetFMUstate/FreeFMUstate and serialization over state.h (one format
+ *   and its checks for every FMI layer). A state holds every variable's value, the time, the
+ *   state-machine state and the model's own state bytes; a restored state continues bit for bit.
+ *   A state this FMU type did not write, or an inconsistent one, is refused with fmi2Error;
  * - logging: warnings, errors and fatal messages reach the host's logger always, others only with
  *   debug logging on (and in the categories given to fmi2SetDebugLogging, if any). Messages are
  *   passed as the logger's format string with every '%' doubled.
@@ -41,6 +40,7 @@
 #define MC_DEFINE_VARIABLE_TABLE
 #include "model.h"
 #include "pyrepr.h"
+#include "state.h"
 
 static const char *const TYPE_NAMES[] = {"Real", "Integer", "Boolean", "String"};
 
@@ -53,15 +53,6 @@ typedef struct {
     int outputs_stale;              /* an input was set since the outputs were computed */
     double last_successful_time;
 } Instance;
-
-/* An FMU state (fmi2FMUstate): copies of everything a restore needs. */
-typedef struct {
-    int state, set_up, outputs_stale;
-    double time, last_successful_time;
-    mc_value values[MODEL_N_VARIABLES];   /* strings: own copies */
-    size_t model_size;
-    unsigned char *model_bytes;
-} Snapshot;
 
 static void *host_alloc(const fmi2CallbackFunctions *host, size_t nmemb, size_t size) {
     if (nmemb == 0 || size == 0) nmemb = size = 1;
@@ -409,69 +400,52 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
     return fmi2OK;
 }
 
-/* ------------------------------------------------------------------ FMU state */
+/* ------------------------------------------------------------------ FMU state (format and checks: state.h) */
 
-static void snapshot_clear(const fmi2CallbackFunctions *host, Snapshot *s) {
-    free_strings(host, s->values);
-    if (s->model_bytes) host->freeMemory(s->model_bytes);
-    s->model_bytes = NULL;
-    s->model_size = 0;
+/* The states a state may carry, and whether the model is set up in each (model_setup runs in
+ * fmi2ExitInitializationMode; a failure there or in fmi2DoStep leads to the error state). */
+static const mc_state_rule STATE_RULES[] = {
+    {ST_INSTANTIATED, 0}, {ST_INIT, 0}, {ST_STEP, 1}, {ST_TERMINATED, 1}, {ST_ERROR, -1},
+};
+
+static int valid_utf8(const char *text) {
+    return fmi2_valid_utf8((const unsigned char *)text);
 }
 
-/* Copy the instance into s (s cleared first). */
-static fmi2Status snapshot_take(Instance *g, Snapshot *s, const char *fn) {
-    snapshot_clear(&g->core.host, s);
-    s->state = g->core.state;
-    s->set_up = g->set_up;
-    s->outputs_stale = g->outputs_stale;
-    s->time = g->m.time;
-    s->last_successful_time = g->last_successful_time;
-    for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
-        s->values[vr] = g->m.values[vr];
-        s->values[vr].string = NULL;
-        if (MODEL_VARIABLES[vr].type == MC_STRING) {
-            s->values[vr].string = host_strdup(&g->core.host, mc_string(&g->m, vr));
-            if (!s->values[vr].string) return fail(g, fn, "out of memory");
-        }
-    }
-    if (g->set_up) {
-        s->model_size = model_state_size(&g->m);
-        s->model_bytes = host_alloc(&g->core.host, s->model_size, 1);
-        if (!s->model_bytes) return fail(g, fn, "out of memory");
-        if (s->model_size) model_state_save(&g->m, s->model_bytes);
-    }
-    return fmi2OK;
+static const mc_state_rules RULES = {STATE_RULES, sizeof STATE_RULES / sizeof STATE_RULES[0], valid_utf8};
+
+static fmi2Status state_fail(Instance *g, const char *fn) {
+    return fail(g, fn, "%s", g->m.message);
 }
 
-static int same_parameters(const Instance *g, const Snapshot *s) {
+static int same_parameters(const Instance *g, const mc_value values[]) {
     for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
         const mc_variable *var = &MODEL_VARIABLES[vr];
         if (var->causality != MC_PARAMETER) continue;
-        const mc_value *a = &g->m.values[vr], *b = &s->values[vr];
+        const mc_value *a = &g->m.values[vr], *b = &values[vr];
         if (var->type == MC_REAL && memcmp(&a->real, &b->real, sizeof a->real) != 0) return 0;
         if ((var->type == MC_INTEGER || var->type == MC_BOOLEAN) && a->integer != b->integer) return 0;
-        if (var->type == MC_STRING && strcmp(mc_string(&g->m, vr), b->string ? b->string : "") != 0) return 0;
+        if (var->type == MC_STRING && strcmp(mc_string(&g->m, vr), b->string) != 0) return 0;
     }
     return 1;
 }
 
-/* Make the instance what s says; the model is set up again if its parameters differ. */
-static fmi2Status snapshot_restore(Instance *g, const Snapshot *s, const char *fn) {
-    int rebuild = s->set_up && !(g->set_up && same_parameters(g, s));
-    if (!s->set_up || rebuild) release_model(g);
+/* Make the instance what a checked state says; the model is set up again if its parameters differ. */
+static fmi2Status state_restore(Instance *g, const mc_state *s, const char *fn) {
+    mc_state_layer layer;
+    mc_value values[MODEL_N_VARIABLES];
+    const unsigned char *model_bytes;
+    size_t model_size;
+    if (mc_state_decode(&g->m, s, &layer, values, &model_bytes, &model_size) != MC_OK) return state_fail(g, fn);
+    int rebuild = layer.set_up && !(g->set_up && same_parameters(g, values));
+    if (!layer.set_up || rebuild) release_model(g);
     for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
-        char *copy = NULL;
-        if (MODEL_VARIABLES[vr].type == MC_STRING) {
-            copy = host_strdup(&g->core.host, s->values[vr].string ? s->values[vr].string : "");
-            if (!copy) return fail(g, fn, "out of memory");
-            mc_free(&g->m, g->m.values[vr].string);
-        }
-        g->m.values[vr] = s->values[vr];
-        g->m.values[vr].string = copy;
+        mc_free(&g->m, g->m.values[vr].string);
+        g->m.values[vr] = values[vr];
     }
-    g->m.time = s->time;
-    g->last_successful_time = s->last_successful_time;
-    g->outputs_stale = s->outputs_stale;
+    g->m.time = layer.time;
+    g->last_successful_time = layer.last_successful_time;
+    g->outputs_stale = layer.outputs_stale;
     if (rebuild) {
         g->m.message[0] = '\0';
         if (model_setup(&g->m) != MC_OK) {
@@ -480,31 +454,23 @@ static fmi2Status snapshot_restore(Instance *g, const Snapshot *s, const char *f
         }
         g->set_up = 1;
     }
-    if (s->set_up && model_state_load(&g->m, s->model_bytes, s->model_size) != MC_OK) {
+    if (layer.set_up && model_state_load(&g->m, model_bytes, model_size) != MC_OK) {
         release_model(g);
         return fail(g, fn, "the model refused the state: %s", g->m.message);
     }
-    g->core.state = s->state;
+    /* the outputs are computed again from the restored model rather than taken from the state: the
+     * same bits for a state this FMU wrote, and no values it never computed for a crafted one */
+    if (layer.set_up) g->outputs_stale = 1;
+    g->core.state = layer.state;
     return fmi2OK;
 }
 
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     GUARD(c, "fmi2GetFMUstate", ALL_BUT_FATAL);
     if (!FMUstate) return fail(g, "fmi2GetFMUstate", "a null pointer for FMUstate");
-    Snapshot *s = *FMUstate;
-    if (!s) {
-        s = host_alloc(&g->core.host, 1, sizeof *s);
-        if (!s) return fail(g, "fmi2GetFMUstate", "out of memory");
-        memset(s, 0, sizeof *s);
-    }
-    int state = g->core.state;
-    fmi2Status status = snapshot_take(g, s, "fmi2GetFMUstate");
-    if (status != fmi2OK) {
-        snapshot_clear(&g->core.host, s);
-        if (!*FMUstate) g->core.host.freeMemory(s);
-        return status;
-    }
-    s->state = state;
+    mc_state_layer layer = {g->core.state, g->set_up, g->outputs_stale, g->m.time, g->last_successful_time};
+    mc_state *s = *FMUstate;
+    if (mc_state_get(&g->m, &layer, &s) != MC_OK) return state_fail(g, "fmi2GetFMUstate");
     *FMUstate = s;
     return fmi2OK;
 }
@@ -512,48 +478,27 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate) {
     GUARD(c, "fmi2SetFMUstate", ALL_BUT_FATAL);
     if (!FMUstate) return fail(g, "fmi2SetFMUstate", "a null pointer for FMUstate");
-    return snapshot_restore(g, (const Snapshot *)FMUstate, "fmi2SetFMUstate");
+    const mc_state *s = mc_state_of(&g->m, FMUstate, &RULES);
+    if (!s) return state_fail(g, "fmi2SetFMUstate");
+    return state_restore(g, s, "fmi2SetFMUstate");
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     GUARD(c, "fmi2FreeFMUstate", ALL_BUT_FATAL);
     if (!FMUstate || !*FMUstate) return fmi2OK;
-    snapshot_clear(&g->core.host, (Snapshot *)*FMUstate);
-    g->core.host.freeMemory(*FMUstate);
+    mc_state *s = *FMUstate;
+    if (mc_state_free(&g->m, &s) != MC_OK) return state_fail(g, "fmi2FreeFMUstate");
     *FMUstate = NULL;
     return fmi2OK;
-}
-
-/* Serialized form, native byte order:
- *   header: magic "MRCOSIMS", uint32 format version, uint32 header size, GUID (MODEL_GUID, 40 bytes,
- *           zero padded), uint64 total size;
- *   body:   int32 state, set_up, outputs_stale; double time, last_successful_time; per variable in
- *           value-reference order a double (Real), an int32 (Integer, Boolean) or a uint32 length and
- *           the bytes (String); uint64 model state size and the model state bytes. */
-#define SERIAL_MAGIC "MRCOSIMS"
-#define SERIAL_VERSION 1u
-#define SERIAL_GUID_BYTES 40
-#define SERIAL_HEADER (8 + 4 + 4 + SERIAL_GUID_BYTES + 8)
-
-static size_t serialized_size(const Snapshot *s) {
-    size_t n = SERIAL_HEADER + 3 * 4 + 2 * 8 + 8 + s->model_size;
-    for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
-        mc_type type = MODEL_VARIABLES[vr].type;
-        n += type == MC_REAL ? 8 : type == MC_STRING ? 4 + strlen(s->values[vr].string ? s->values[vr].string : "") : 4;
-    }
-    return n;
-}
-
-static unsigned char *put(unsigned char *p, const void *data, size_t n) {
-    memcpy(p, data, n);
-    return p + n;
 }
 
 fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size) {
     GUARD(c, "fmi2SerializedFMUstateSize", ALL_BUT_FATAL);
     if (!FMUstate || !size) return fail(g, "fmi2SerializedFMUstateSize", "a null pointer for %s",
                                         !FMUstate ? "FMUstate" : "size");
-    *size = serialized_size((const Snapshot *)FMUstate);
+    const mc_state *s = mc_state_of(&g->m, FMUstate, NULL);
+    if (!s) return state_fail(g, "fmi2SerializedFMUstateSize");
+    *size = mc_state_serialized_size(s);
     return fmi2OK;
 }
 
@@ -561,56 +506,10 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     GUARD(c, "fmi2SerializeFMUstate", ALL_BUT_FATAL);
     if (!FMUstate || !serializedState)
         return fail(g, "fmi2SerializeFMUstate", "a null pointer for %s", !FMUstate ? "FMUstate" : "serializedState");
-    const Snapshot *s = FMUstate;
-    uint64_t total = serialized_size(s);
-    if (size < total)
-        return fail(g, "fmi2SerializeFMUstate", "the buffer has %zu bytes, the state needs %llu "
-                    "(fmi2SerializedFMUstateSize)", size, (unsigned long long)total);
-    unsigned char *p = (unsigned char *)serializedState;
-    uint32_t version = SERIAL_VERSION, header = SERIAL_HEADER;
-    char guid[SERIAL_GUID_BYTES] = {0};
-    strncpy(guid, MODEL_GUID, sizeof guid - 1);
-    p = put(p, SERIAL_MAGIC, 8);
-    p = put(p, &version, 4);
-    p = put(p, &header, 4);
-    p = put(p, guid, sizeof guid);
-    p = put(p, &total, 8);
-    int32_t flags[3] = {s->state, s->set_up, s->outputs_stale};
-    p = put(p, flags, sizeof flags);
-    p = put(p, &s->time, 8);
-    p = put(p, &s->last_successful_time, 8);
-    for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
-        const mc_value *v = &s->values[vr];
-        switch (MODEL_VARIABLES[vr].type) {
-        case MC_REAL: p = put(p, &v->real, 8); break;
-        case MC_STRING: {
-            const char *text = v->string ? v->string : "";
-            uint32_t n = (uint32_t)strlen(text);
-            p = put(p, &n, 4);
-            p = put(p, text, n);
-            break;
-        }
-        default: p = put(p, &v->integer, 4); break;
-        }
-    }
-    uint64_t model_size = s->model_size;
-    p = put(p, &model_size, 8);
-    if (s->model_size) put(p, s->model_bytes, s->model_size);
+    const mc_state *s = mc_state_of(&g->m, FMUstate, NULL);
+    if (!s || mc_state_serialize(&g->m, s, serializedState, size) != MC_OK)
+        return state_fail(g, "fmi2SerializeFMUstate");
     return fmi2OK;
-}
-
-/* Reads from a bounded buffer; every read checks what is left. */
-typedef struct {
-    const unsigned char *p;
-    size_t left;
-} Reader;
-
-static int take(Reader *r, void *out, size_t n) {
-    if (r->left < n) return 0;
-    if (out) memcpy(out, r->p, n);
-    r->p += n;
-    r->left -= n;
-    return 1;
 }
 
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[], size_t size,
@@ -619,64 +518,8 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     GUARD(c, fn, ALL_BUT_FATAL);
     if (!serializedState || !FMUstate)
         return fail(g, fn, "a null pointer for %s", !serializedState ? "serializedState" : "FMUstate");
-    Reader r = {(const unsigned char *)serializedState, size};
-    char magic[8], guid[SERIAL_GUID_BYTES];
-    uint32_t version, header;
-    uint64_t total;
-    if (!take(&r, magic, 8) || memcmp(magic, SERIAL_MAGIC, 8) != 0)
-        return fail(g, fn, "not a serialized %s FMU state (no %s header)", MODEL_NAME, SERIAL_MAGIC);
-    if (!take(&r, &version, 4) || !take(&r, &header, 4) || !take(&r, guid, sizeof guid) || !take(&r, &total, 8))
-        return fail(g, fn, "the serialized state is truncated in its header (%zu bytes)", size);
-    if (version != SERIAL_VERSION || header != SERIAL_HEADER)
-        return fail(g, fn, "serialized state format version %u, this FMU reads version %u", (unsigned)version,
-                    SERIAL_VERSION);
-    guid[sizeof guid - 1] = '\0';
-    if (strcmp(guid, MODEL_GUID) != 0)
-        return fail(g, fn, "the serialized state is of GUID %s, not this FMU's %s", guid, MODEL_GUID);
-    if (total != size)
-        return fail(g, fn, "the serialized state says %llu bytes, got %zu", (unsigned long long)total, size);
-    Snapshot *s = host_alloc(&g->core.host, 1, sizeof *s);
-    if (!s) return fail(g, fn, "out of memory");
-    memset(s, 0, sizeof *s);
-    int32_t flags[3];
-    int ok = take(&r, flags, sizeof flags) && take(&r, &s->time, 8) && take(&r, &s->last_successful_time, 8);
-    for (int vr = 0; ok && vr < MODEL_N_VARIABLES; vr++) {
-        mc_value *v = &s->values[vr];
-        switch (MODEL_VARIABLES[vr].type) {
-        case MC_REAL: ok = take(&r, &v->real, 8); break;
-        case MC_STRING: {
-            uint32_t n;
-            ok = take(&r, &n, 4) && n <= r.left;
-            if (!ok) break;
-            v->string = host_alloc(&g->core.host, (size_t)n + 1, 1);
-            ok = v->string && take(&r, v->string, n);
-            if (ok) v->string[n] = '\0';
-            break;
-        }
-        default: ok = take(&r, &v->integer, 4); break;
-        }
-    }
-    uint64_t model_size = 0;
-    ok = ok && take(&r, &model_size, 8) && model_size == r.left;
-    int states = ST_INSTANTIATED | ST_INIT | ST_STEP | ST_TERMINATED | ST_ERROR;
-    ok = ok && (flags[0] & states) && !(flags[0] & (flags[0] - 1)) && (flags[1] == 0 || flags[1] == 1);
-    if (ok && model_size) {
-        s->model_size = (size_t)model_size;
-        s->model_bytes = host_alloc(&g->core.host, s->model_size, 1);
-        ok = s->model_bytes && take(&r, s->model_bytes, s->model_size);
-    }
-    if (!ok) {
-        snapshot_clear(&g->core.host, s);
-        g->core.host.freeMemory(s);
-        return fail(g, fn, "the serialized state is malformed (sizes or flags do not match its header)");
-    }
-    s->state = flags[0];
-    s->set_up = flags[1];
-    s->outputs_stale = flags[2] != 0;
-    if (*FMUstate) {
-        snapshot_clear(&g->core.host, (Snapshot *)*FMUstate);
-        g->core.host.freeMemory(*FMUstate);
-    }
+    mc_state *s = *FMUstate;
+    if (mc_state_deserialize(&g->m, serializedState, size, &RULES, &s) != MC_OK) return state_fail(g, fn);
     *FMUstate = s;
     return fmi2OK;
 }
