@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import ctypes
 import math
+import os
 import random
 import struct
+from pathlib import Path
 
 import pytest
 
@@ -558,3 +560,47 @@ def test_csv_non_ascii_digits_are_not_numbers_natively(lib, no_leak, tmp_path):
     with pytest.raises(ValueError) as c_error:
         NativeRoad(lib, {"profile": "csv", "csv.file": path})
     assert str(c_error.value) == f"csv.file '{path}': row 3: distance is not a number (expected a decimal number, m)"
+
+
+def _within(seconds: float, call, unblock) -> BaseException | None:
+    """What call() raised (None: nothing), run in a thread; a call still running after seconds is
+    unblocked (unblock()) and fails the test, so a regression fails instead of hanging the suite."""
+    import threading
+    outcome: list = []
+
+    def target():
+        try:
+            call()
+            outcome.append(None)
+        except BaseException as exc:   # noqa: BLE001 - handed to the test
+            outcome.append(exc)
+    worker = threading.Thread(target=target, daemon=True)
+    worker.start()
+    worker.join(seconds)
+    if worker.is_alive():
+        unblock()
+        worker.join(seconds)
+        pytest.fail(f"still reading after {seconds} s: the CSV check blocks on a file that is not regular")
+    return outcome[0]
+
+
+@pytest.mark.parametrize("flavour", ["python", "native"])
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_csv_file_that_is_not_a_regular_file_is_refused_at_once(lib, no_leak, tmp_path, kind, flavour):
+    if kind == "fifo":
+        path = tmp_path / "profile.csv"
+        os.mkfifo(path)
+    else:
+        path = Path("/dev/zero")
+        if not path.exists():
+            pytest.skip("no /dev/zero here")
+    params = {"profile": "csv", "csv.file": str(path)}
+
+    def unblock():   # a writer that comes and goes: the blocked open returns, the read sees the end
+        if kind == "fifo":
+            os.close(os.open(path, os.O_WRONLY | os.O_NONBLOCK))
+
+    call = (lambda: make_road(None, params)) if flavour == "python" else (lambda: NativeRoad(lib, params))
+    error = _within(10.0, call, unblock)
+    assert isinstance(error, ValueError), error
+    assert str(error) == f"csv.file '{path}': cannot read: not a regular file"

@@ -108,8 +108,10 @@ import bisect
 import csv
 import io
 import math
+import os
 import random
 import re
+import stat
 from array import array
 from pathlib import Path
 
@@ -404,8 +406,7 @@ def _read_rows(path, name: str) -> list[list[str]]:
     and the line or row, never the content.
     """
     try:
-        with open(path, "rb") as fh:
-            data = fh.read(CSV_MAX_BYTES + 1)
+        data = _read_regular(path, name)
     except OSError as exc:
         raise ValueError(f"csv.file '{name}': cannot read: {exc.strerror or type(exc).__name__}") from None
     if len(data) > CSV_MAX_BYTES:
@@ -428,6 +429,25 @@ def _read_rows(path, name: str) -> list[list[str]]:
 
 
 _LINE_END = re.compile(rb"\r\n|\r|\n")
+
+# Opening without blocking, then asking the opened file what it is: a FIFO would otherwise block the
+# open until a writer comes (forever) and a device such as /dev/zero is no profile; checking the
+# path first would leave a window for it to be swapped.
+_OPEN_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
+
+
+def _read_regular(path, name: str) -> bytes:
+    """At most CSV_MAX_BYTES + 1 bytes of path, which must be a regular file."""
+    fd = os.open(path, _OPEN_FLAGS)
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise ValueError(f"csv.file '{name}': cannot read: not a regular file")
+        fh = os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+    with fh:
+        return fh.read(CSV_MAX_BYTES + 1)
 
 
 class CsvRoad(RoadProfile):

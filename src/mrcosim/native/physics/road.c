@@ -1,4 +1,7 @@
 /* See road.h; the equations and their sources are in road.py's docstring. */
+#if !defined(_WIN32) && !defined(_POSIX_C_SOURCE)
+#define _POSIX_C_SOURCE 200809L   /* open, fstat, fdopen: a CSV file is opened without blocking */
+#endif
 #include "road.h"
 
 #include <ctype.h>
@@ -8,6 +11,11 @@
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
+#if !defined(_WIN32)
+#include <fcntl.h>
+#include <unistd.h>
+#endif
 
 #define N0 0.1
 #define N00 0.011
@@ -317,6 +325,38 @@ static void csv_message(char *message, size_t size, const char *name, const char
     mrc_format(message, size, "csv.file '%s': %s", name, detail);
 }
 
+/* name opened for reading if it is a regular file (else NULL; *not_regular tells why). Opened without
+ * blocking and then asked what it is, as road.py's _read_regular does: a FIFO would block the open
+ * until a writer comes, and checking the path first would leave a window for it to be swapped. */
+static FILE *open_regular(const char *name, int *not_regular)
+{
+#if defined(_WIN32)
+    struct _stat64 st;
+    FILE *file = fopen(name, "rb");
+    if (file != NULL && (_fstat64(_fileno(file), &st) != 0 || (st.st_mode & _S_IFMT) != _S_IFREG)) {
+        fclose(file);
+        *not_regular = 1;
+        return NULL;
+    }
+    return file;
+#else
+    struct stat st;
+    FILE *file;
+    int fd = open(name, O_RDONLY | O_NONBLOCK | O_NOCTTY);
+    if (fd < 0)
+        return NULL;
+    if (fstat(fd, &st) != 0 || !S_ISREG(st.st_mode)) {
+        close(fd);
+        *not_regular = 1;
+        return NULL;
+    }
+    file = fdopen(fd, "rb");
+    if (file == NULL)
+        close(fd);
+    return file;
+#endif
+}
+
 /* Reads the whole file into memory: at most CSV_MAX_BYTES, every line at most
  * CSV_MAX_LINE bytes (terminator excluded), strict UTF-8 (Python's decoder). */
 static int csv_read_file(const char *name, const MrcAllocator *allocator, unsigned char **text,
@@ -326,11 +366,12 @@ static int csv_read_file(const char *name, const MrcAllocator *allocator, unsign
     unsigned char *data;
     size_t used = 0, got, line = 1, line_bytes = 0, i, capacity;
     char detail[MRC_MESSAGE_SIZE / 2];
+    int not_regular = 0;
     errno = 0;
-    file = fopen(name, "rb");
+    file = open_regular(name, &not_regular);
     if (file == NULL) {
         int code = errno;
-        mrc_format(detail, sizeof detail, "cannot read: %s", strerror(code));
+        mrc_format(detail, sizeof detail, "cannot read: %s", not_regular ? "not a regular file" : strerror(code));
         csv_message(message, size, name, detail);
         return -1;
     }
