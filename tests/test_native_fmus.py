@@ -28,6 +28,7 @@ from fmpy.util import read_csv, read_ref_opt_file
 
 from fmu_harness import INPUT_RANGES, SPECS, Instance, cases, random_inputs, resolve, run_sequence, scaled_error
 from mrcosim import build, crosscheck
+from mrcosim.physics import limits, road
 from mrcosim.exchange import compliance
 
 NAMES = sorted(SPECS)
@@ -303,6 +304,13 @@ def test_non_finite_input_refused_as_python_does(unzipped, name, input_name, val
 PREFIX_VARIANT = {"Road": {"iso": "iso8608", "sines": "iso8608_sines"}}   # parameter prefix -> variant reading it
 
 
+def _reading_variant(spec, key: str) -> str | None:
+    """The variant under which parameter key is read (None: every variant reads it)."""
+    prefix = key.split(".")[0] if "." in key else None
+    prefix = PREFIX_VARIANT.get(spec.name, {}).get(prefix, prefix)
+    return prefix if spec.variant_key and prefix in spec.variants else None
+
+
 def _invalid_cases():
     """(fmu, parameter, bad value, variant) for every parameter: Reals NaN, -1 and 0, Integers -1
     and 0, Strings a word no variant takes; each under the variant that reads it."""
@@ -310,11 +318,7 @@ def _invalid_cases():
     for name in NAMES:
         spec = SPECS[name]
         for var in spec.by_causality("parameter"):
-            variant = None
-            prefix = var.name.split(".")[0] if "." in var.name else None
-            prefix = PREFIX_VARIANT.get(name, {}).get(prefix, prefix)
-            if spec.variant_key and prefix in spec.variants:
-                variant = prefix
+            variant = _reading_variant(spec, var.name)
             if var.type == "Real":
                 values = (math.nan, -1.0, 0.0)
             elif var.type == "Integer":
@@ -328,16 +332,11 @@ def _invalid_cases():
 INVALID = _invalid_cases()
 
 
-@pytest.mark.parametrize("name,param,value,variant", INVALID,
-                         ids=[f"{n}-{p}-{v!r}" for n, p, v, _ in INVALID])
-def test_parameter_validation_as_python_does(unzipped, name, param, value, variant):
-    spec = SPECS[name]
+def _setup_outcome(unzipped, name: str, params: dict) -> dict:
+    """kind -> ("ok",) or ("refused", the refusal's words) for initialization with params."""
     outcome = {}
     for kind in KINDS:
         inst = _instance(unzipped, kind, name, "param")
-        params = {param: value}
-        if variant and spec.variant_key != param:
-            params[spec.variant_key] = variant
         try:
             try:
                 inst.initialize(params)
@@ -348,7 +347,46 @@ def test_parameter_validation_as_python_does(unzipped, name, param, value, varia
                 outcome[kind] = ("refused", _core(texts[0], "invalid parameter: ", "; the instance is now"))
         finally:
             inst.close()
+    return outcome
+
+
+def _with_variant(spec, params: dict, variant: str | None) -> dict:
+    return {**params, spec.variant_key: variant} if variant and spec.variant_key not in params else params
+
+
+@pytest.mark.parametrize("name,param,value,variant", INVALID,
+                         ids=[f"{n}-{p}-{v!r}" for n, p, v, _ in INVALID])
+def test_parameter_validation_as_python_does(unzipped, name, param, value, variant):
+    outcome = _setup_outcome(unzipped, name, _with_variant(SPECS[name], {param: value}, variant))
     assert outcome["native"] == outcome["python"]
+
+
+# Every bounded parameter of the spec (parameter_limits: key -> the limits bound that is its maximum),
+# just above its bound and at the largest FMI Integer: both flavours refuse, in the same words, naming
+# the bound. The bound itself passes the bound's check (the setup it allows is not run here: at
+# sines.count = ROAD_MAX_POINTS that is 20 million sinusoids, minutes in the Python flavour).
+BOUNDED = [(name, key, bound, value) for name in NAMES for key, bound in sorted(SPECS[name].parameter_limits().items())
+           for value in (getattr(limits, bound) + 1, limits.INT32_MAX)]
+
+
+@pytest.mark.parametrize("name,param,bound,value", BOUNDED, ids=[f"{n}-{p}-{v}" for n, p, _, v in BOUNDED])
+def test_bounded_parameter_refused_alike_in_both_flavours(unzipped, name, param, bound, value):
+    spec = SPECS[name]
+    outcome = _setup_outcome(unzipped, name, _with_variant(spec, {param: value}, _reading_variant(spec, param)))
+    assert outcome["native"] == outcome["python"]
+    assert outcome["native"][0] == "refused" and f"'{param}' = {value} is more than {bound} = " in outcome["native"][1]
+
+
+def test_every_bounded_parameter_is_an_integer_parameter_with_a_limits_bound():
+    assert BOUNDED, "no parameter_limits declared: the bound parity test checks nothing"
+    for name in NAMES:
+        spec = SPECS[name]
+        integers = {v.name for v in spec.by_causality("parameter") if v.type == "Integer"}
+        for key, bound in spec.parameter_limits().items():
+            assert key in integers and isinstance(getattr(limits, bound), int), (name, key, bound)
+            assert f"#define MC_MAX_{build.c_identifier(key)} MC_LIMIT_{bound}" in build.model_vars_header(
+                spec, build.ZERO_GUID)
+    assert road._bounded(limits.ROAD_MAX_POINTS, "sines.count") == limits.ROAD_MAX_POINTS
 
 
 def test_wrong_guid_refused(unzipped):

@@ -20,6 +20,8 @@
 typedef char road_max_points_is_limits_py[(ROAD_MAX_POINTS == MC_LIMIT_ROAD_MAX_POINTS) ? 1 : -1];
 typedef char csv_max_bytes_is_limits_py[(CSV_MAX_BYTES == MC_LIMIT_CSV_MAX_BYTES) ? 1 : -1];
 typedef char csv_max_line_is_limits_py[(CSV_MAX_LINE == MC_LIMIT_CSV_MAX_LINE) ? 1 : -1];
+/* road.c refuses sines.count above ROAD_MAX_POINTS: the bound the spec declares for it */
+typedef char sines_count_max_is_the_specs[(ROAD_MAX_POINTS == MC_MAX_sines_count) ? 1 : -1];
 
 typedef struct {
     MrcRoad road;

@@ -325,6 +325,13 @@ def model_vars_header(spec: ComponentSpec, guid: str) -> str:
         value = getattr(limits, name)
         if name.isupper() and isinstance(value, int):
             lines.append(f"#define MC_LIMIT_{name} {_c_limit(value)}")
+    bounded = spec.parameter_limits()
+    if bounded:
+        lines += ["", "/* the maximum of an Integer parameter (spec parameter_limits) */"]
+    for key, bound in sorted(bounded.items()):
+        if not isinstance(getattr(limits, bound, None), int):
+            raise BuildError(f"{spec.name}: parameter '{key}' is bounded by {bound}, not a bound of limits")
+        lines.append(f"#define MC_MAX_{c_identifier(key)} MC_LIMIT_{bound}")
     lines += ["", "/* value references */", "enum {"]
     for vr, ident in enumerate(idents):
         lines.append(f"    VR_{ident} = {vr},")

@@ -134,6 +134,9 @@ class ComponentSpec:
     parameters: Callable[[], dict]
     variant_key: str | None = None     # String parameter that selects the variant
     variants: dict = field(default_factory=dict)   # variant -> description
+    # Integer parameter key -> the name of the mrcosim.physics.limits bound that is its maximum
+    # (both flavours refuse a larger value; the native one reads it from model_vars.h).
+    parameter_limits: Callable[[], dict] = lambda: {}
 
     @property
     def variables(self) -> tuple[Variable, ...]:
@@ -180,6 +183,7 @@ ROAD = ComponentSpec(
         _out("distance", "Distance travelled along the road", "m"),
     ),
     parameters=lambda: road.PARAMETERS,
+    parameter_limits=lambda: road.PARAMETER_LIMITS,
     variant_key="profile",
     variants={
         "iso8608": "ISO 8608 random road, filtered white noise in the spatial domain (exact discretisation)",

@@ -115,6 +115,7 @@ import stat
 from array import array
 from pathlib import Path
 
+from . import limits
 from .limits import CSV_MAX_BYTES, CSV_MAX_LINE, INT32_MAX, INT32_MIN, ROAD_MAX_POINTS
 
 __all__ = [
@@ -167,6 +168,10 @@ PARAMETERS: dict[str, tuple[object, str, str]] = {
     "csv.file": ("", "1", "path of a CSV file with columns distance,height (m)"),
 }
 """Road FMU parameters: key -> (default, unit, description)."""
+
+PARAMETER_LIMITS: dict[str, str] = {"sines.count": "ROAD_MAX_POINTS"}
+"""Integer parameter -> the mrcosim.physics.limits bound that is its maximum (each sinusoid costs what
+a grid point does, and more: 2 libm calls per output). The spec hands it to the native flavour."""
 
 _MAX_GRID_POINTS = ROAD_MAX_POINTS
 """Cap on the lazily generated grid (limits.ROAD_MAX_POINTS: 160 MB; 400 km at ds = 0.02 m)."""
@@ -586,8 +591,10 @@ def _roughness(params: dict) -> float:
 
 
 def _bounded(count: int, key: str) -> int:
-    if count > ROAD_MAX_POINTS:
-        raise ValueError(f"road parameter '{key}' = {count} is more than ROAD_MAX_POINTS = {ROAD_MAX_POINTS}")
+    bound = PARAMETER_LIMITS[key]
+    maximum = getattr(limits, bound)
+    if count > maximum:
+        raise ValueError(f"road parameter '{key}' = {count} is more than {bound} = {maximum}")
     return count
 
 

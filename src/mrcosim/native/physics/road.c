@@ -1041,6 +1041,11 @@ int mrc_road_init(MrcRoad *road, const MrcRoadParameters *p, const MrcAllocator 
                        (long long)p->sines_count);
             return -1;
         }
+        if (p->sines_count > ROAD_MAX_POINTS) {   /* road.py PARAMETER_LIMITS; model.c checks the bound */
+            mrc_format(message, size, "road parameter 'sines.count' = %lld is more than ROAD_MAX_POINTS = %ld",
+                       (long long)p->sines_count, (long)ROAD_MAX_POINTS);
+            return -1;
+        }
         if ((uint64_t)p->sines_count > (uint64_t)((size_t)-1 / (4 * sizeof(double)))) {
             mrc_format(message, size, "road: out of memory for the sinusoids (sines.count)");
             return -1;
