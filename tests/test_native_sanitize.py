@@ -16,6 +16,12 @@ value-reference and type errors, fmi2FreeInstance without fmi2Terminate. Per FMU
 calls before initialization, and invalid parameters at fmi2ExitInitializationMode (for the Road
 also missing and malformed CSV files: not a number, decreasing distance, empty, header only, a
 line longer than CSV_MAX_LINE, invalid UTF-8).
+
+FMU states nobody can forge (issue 16.4), per FMU: crafted states (every inconsistent field, with
+a correct checksum), random bit flips (raw, and with the checksum made right: refused or harmless),
+truncation and padding, then the genuine state still restores; and for every ordered pair of FMU
+types, in one process (each FMU a sanitized shared library, dlopen), one's in-memory and serialized
+state given to the other: refused with fmi2Error and a message, never read as its own.
 """
 from __future__ import annotations
 
