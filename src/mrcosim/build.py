@@ -326,6 +326,13 @@ def model_vars_header(spec: ComponentSpec, guid: str) -> str:
         value = getattr(limits, name)
         if name.isupper() and isinstance(value, int):
             lines.append(f"#define MC_LIMIT_{name} {_c_limit(value)}")
+    bounded = spec.parameter_limits()
+    if bounded:
+        lines += ["", "/* the maximum of an Integer parameter (spec parameter_limits) */"]
+    for key, bound in sorted(bounded.items()):
+        if not isinstance(getattr(limits, bound, None), int):
+            raise BuildError(f"{spec.name}: parameter '{key}' is bounded by {bound}, not a bound of limits")
+        lines.append(f"#define MC_MAX_{c_identifier(key)} MC_LIMIT_{bound}")
     lines += ["", "/* value references */", "enum {"]
     for vr, ident in enumerate(idents):
         lines.append(f"    VR_{ident} = {vr},")
@@ -594,7 +601,7 @@ def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind:
 NATIVE_DIR = SRC / "native"
 FMI2_DIR = NATIVE_DIR / "fmi2"
 PHYSICS_DIR = NATIVE_DIR / "physics"
-FMI2_LAYER = ("fmi2_cs.c", "fmi2_common.h", "model.h")
+FMI2_LAYER = ("fmi2_cs.c", "fmi2_common.h", "model.h", "state.c", "state.h")
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _INCLUDE_RE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
 LIBRARY_SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
