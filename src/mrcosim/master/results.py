@@ -28,6 +28,21 @@ The output folder is never seen half written (``write_results``):
 Disk and permission errors (no space, read-only, permission denied) become
 an ``OutputError``: one line naming the folder and the reason; the earlier
 contents of ``out`` are then untouched and the temporary folder is removed.
+
+Studies that add to their folder as they go and resume from it (``mrcosim
+sweep``, ``mrcosim tune``) get the same protections through
+``study_output(out, kind)``: ``check_output(out, kind)`` first, the same lock
+for the whole study, a manifest that marks the folder as that study's (its
+``kind``), every file written through ``write_atomic``. Such a folder is
+never replaced whole: the files it may hold are the kind's own names
+(``_STUDY_FILES``: ``points/KEY.json``, the tables, plots, series) and the
+temporary files ``write_atomic`` leaves when killed (removed under the lock).
+A folder without a manifest is a study's only when its ``sweep.json`` or
+``tune.json`` says so (output of a mrcosim before the manifest); any other
+file, or a folder of another kind (a run's, a tune's) is refused.
+
+Every file is written with the permissions a plain ``open()`` gives (0666
+less the umask), temporary files included.
 """
 from __future__ import annotations
 
@@ -250,6 +265,17 @@ def plot(result, out: Path) -> list[Path]:
 MANIFEST = ".mrcosim-manifest.json"
 # What mrcosim wrote before it kept a manifest: recognised by name, so that such folders can be replaced.
 _LEGACY = re.compile(r"(summary\.json|time_histories\.png|kpis\.png|[A-Za-z0-9][A-Za-z0-9_.-]*/results\.(csv|mat))")
+_PART = ".mrcosim-part-"   # in the name of write_atomic's temporary files
+_PART_NAME = re.compile(r"(?:.*/)?\.[^/]+" + re.escape(_PART) + r"[^/]*")
+_POINT = r"points/[0-9a-f]{16,64}\.json"
+# The files a study of each kind may hold (study_output); ``head`` is the file that marks a folder written
+# before the manifest existed.
+_STUDY_FILES = {
+    "sweep": re.compile(rf"(sweep\.json|points\.parquet|points\.csv|pareto\.csv|{_POINT}|series/[^/]+\.csv|"
+                        r"plots/[^/]+\.png)"),
+    "tune": re.compile(rf"(tune\.json|{_POINT})"),
+}
+_HEAD = {"sweep": ("sweep.json", "axes"), "tune": ("tune.json", "tune_file")}
 _REASONS = {errno.ENOSPC: "no space left on device", errno.EDQUOT: "disk quota exceeded",
             errno.EACCES: "permission denied", errno.EPERM: "operation not permitted",
             errno.EROFS: "read-only file system", errno.ENOTDIR: "a part of the path is a file, not a folder",
@@ -274,20 +300,41 @@ def _files(folder: Path) -> list[str]:
     return sorted(out)
 
 
-def earlier_files(out: Path) -> list[str]:
-    """The files of an earlier mrcosim run in ``out`` ([] if there is none); OutputError if ``out`` holds
-    anything else (mrcosim never deletes a file it did not write)."""
+def _legacy_study(out: Path, kind: str) -> bool:
+    """``out`` was written by a study of ``kind`` of a mrcosim that kept no manifest (its head file says so)."""
+    name, key = _HEAD[kind]
+    try:
+        return key in json.loads((out / name).read_text(encoding="utf-8"))
+    except (OSError, ValueError, TypeError):
+        return False
+
+
+def earlier_files(out: Path, kind: str = "run") -> list[str]:
+    """The files of an earlier mrcosim ``kind`` (run, sweep, tune) in ``out`` ([] if there is none);
+    OutputError if ``out`` holds anything else or another kind's output (mrcosim never deletes or
+    overwrites a file it did not write)."""
     if not out.is_dir():
         return []
     present = _files(out)
     manifest = out / MANIFEST
     try:
-        listed = set(json.loads(manifest.read_text(encoding="utf-8"))["files"]) | {MANIFEST}
+        doc = json.loads(manifest.read_text(encoding="utf-8"))
+        listed = set(doc["files"]) | {MANIFEST}
+        found = doc.get("kind", "run")
+        marked = True
     except FileNotFoundError:
-        listed = {p for p in present if _LEGACY.fullmatch(p)}
-    except (OSError, ValueError, KeyError, TypeError):
+        found = kind
+        listed = {p for p in present if _LEGACY.fullmatch(p)} if kind == "run" else set()
+        marked = kind != "run" and _legacy_study(out, kind)
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
         raise OutputError(f"--out {out}: its {MANIFEST} is unreadable, so mrcosim cannot tell its own files "
                           f"from others; remove the folder or choose another --out") from None
+    if found != kind:
+        raise OutputError(f"--out {out}: the folder holds the output of a mrcosim {str(found)[:16]!r}, not of a "
+                          f"{kind}; choose another --out")
+    if kind != "run" and marked:   # a user's own points.csv in a folder no study marked is not ours
+        own = _STUDY_FILES[kind]
+        listed |= {p for p in present if own.fullmatch(p) or _PART_NAME.fullmatch(p)}
     unknown = [p for p in present if p not in listed]
     if unknown:
         more = f" and {len(unknown) - 1} more" if len(unknown) > 1 else ""
@@ -296,15 +343,15 @@ def earlier_files(out: Path) -> list[str]:
     return present
 
 
-def check_output(out) -> None:
-    """``out`` can take this run's results (module docstring, 1); OutputError otherwise. No side effect
-    but a probe folder created and removed in the nearest existing ancestor."""
+def check_output(out, kind: str = "run") -> None:
+    """``out`` can take this run's (or study's) results (module docstring, 1); OutputError otherwise. No
+    side effect but a probe folder created and removed in the nearest existing ancestor."""
     out = Path(out)
     if out.is_symlink() and not out.is_dir():
         raise OutputError(f"--out {out}: is a broken symbolic link")
     if out.exists() and not out.is_dir():
         raise OutputError(f"--out {out}: is a file, not a folder")
-    earlier_files(out)
+    earlier_files(out, kind)
     ancestor = out.absolute().parent
     while not ancestor.exists():
         ancestor = ancestor.parent
@@ -357,9 +404,8 @@ def output_lock(out):
     _HELD[key] = [lock, 1]
     try:
         try:
-            _write_atomically(owner_path, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
-                                                      "started": time.strftime("%Y-%m-%d %H:%M:%S"),
-                                                      "out": key}))
+            write_atomic(owner_path, json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                                 "started": time.strftime("%Y-%m-%d %H:%M:%S"), "out": key}))
         except OSError:
             pass   # the owner note only improves the other process's message
         yield
@@ -370,10 +416,63 @@ def output_lock(out):
         lock.release()
 
 
-def _write_atomically(path: Path, text: str) -> None:
-    tmp = path.with_name(path.name + f".{os.getpid()}.part")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+@contextlib.contextmanager
+def atomic_file(path):
+    """A new temporary file beside ``path`` to write to (yielded); it becomes ``path`` in one step when the
+    block ends and is removed when the block fails (a full disk leaves nothing behind). Its permissions are
+    those of a plain ``open()``: 0666 less the umask."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}{_PART}")
+    tmp = Path(name)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())   # mkstemp makes it private
+        os.close(fd)
+        fd = None
+        yield tmp
+        os.replace(tmp, path)
+    except BaseException:
+        if fd is not None:
+            os.close(fd)
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def write_atomic(path, data: bytes | str) -> None:
+    """Write a file so that a reader (or a crash, or a full disk) never sees it half written."""
+    with atomic_file(path) as tmp:
+        if isinstance(data, str):
+            tmp.write_text(data, encoding="utf-8")
+        else:
+            tmp.write_bytes(data)
+
+
+@contextlib.contextmanager
+def study_output(out, kind: str, name: str):
+    """The folder ``out`` of a study (``kind`` sweep or tune, ``name`` its scenario) while it runs (module
+    docstring): checked and locked, leftovers of a killed study removed, the manifest written first; a disk
+    or permission error inside becomes one OutputError line (what was written before stays)."""
+    out = Path(out)
+    with output_lock(out):
+        check_output(out, kind)   # again, under the lock
+        with writing(out, kind):
+            for rel in _files(out) if out.is_dir() else []:
+                if _PART_NAME.fullmatch(rel):
+                    (out / rel).unlink(missing_ok=True)
+            write_atomic(out / MANIFEST, json.dumps({"written_by": "mrcosim", "kind": kind, "scenario": name,
+                                                     "files": []}, indent=2) + "\n")
+        yield out
+
+
+@contextlib.contextmanager
+def writing(out, kind: str):
+    """Around a study's writes into ``out``: a disk or permission error is one OutputError line (and only
+    there: an OSError of the engine, a refused connection, say, is not a write error)."""
+    try:
+        yield
+    except OSError as exc:
+        raise OutputError(f"cannot write {kind} results to {out}/: {reason(exc)}; what was written before "
+                          f"is kept: the same command resumes") from None
 
 
 def _exchange(a: Path, b: Path) -> bool:

@@ -55,13 +55,18 @@ def _log(message: str) -> None:
 
 
 def cmd_sweep(args) -> int:
+    from ..cli import UserError
+    from ..master.results import OutputError
     from .definition import load_sweep
     from .study import run_sweep
     sweep = _load(load_sweep, args.sweep, args.fmu_dir)
     out = Path(args.out) if args.out else Path("out") / "sweeps" / Path(args.sweep).stem
     log = _log
-    outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, series=args.series,
-                        fmu_dir=args.fmu_dir, log=log)
+    try:
+        outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, series=args.series,
+                            fmu_dir=args.fmu_dir, log=log)
+    except OutputError as exc:
+        raise UserError(str(exc)) from None
     failed = [r for r in outcome.rows if r["status"] != "ok"]
     print(f"{len(outcome.rows)} of {len(sweep.points())} points in {out}/ (points.parquet, points.csv, "
           f"sweep.json, plots/): {outcome.ran} run now, {outcome.skipped} from before, {len(failed)} not ok; "
@@ -76,6 +81,7 @@ def cmd_sweep(args) -> int:
 
 def cmd_tune(args) -> int:
     from ..cli import UserError
+    from ..master.results import OutputError
     from .definition import SweepError
     from .tune import format_report, load_tune, tune
     spec = _load(load_tune, args.tune, args.fmu_dir)
@@ -83,7 +89,7 @@ def cmd_tune(args) -> int:
     log = _log
     try:
         doc = tune(spec, out, workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir, log=log)
-    except SweepError as exc:
+    except (SweepError, OutputError) as exc:
         raise UserError(str(exc)) from None
     except KeyboardInterrupt:
         print(f"interrupted: the finished points are kept in {out}/points; the same command resumes",

@@ -30,6 +30,12 @@ would shadow it). Every point is case x seed x grid x sample, in that nesting
 with the seed innermost. Every key and every value is checked against the
 scenario and the FMUs (variable exists, type, unit) before anything runs;
 errors name the sweep file and the key.
+
+Sizes are bounded at load, before any point is made (each costs a few ms
+and KB to set up): at most ``MAX_POINTS`` points in all (cases x seeds x
+grid x sample), ``MAX_GRID_VALUES`` values per grid axis (each value is
+checked through the FMUs) and a sample of at most ``MAX_POINTS``; the
+refusal names the key and the bound (docs/sweeps.md, "Limits").
 """
 from __future__ import annotations
 
@@ -48,6 +54,10 @@ SAMPLE_KEYS = {"method", "n", "seed", "ranges"}
 SAMPLE_METHODS = ("sobol", "lhs")
 # keys the sweep owns itself (the seed axis) or that would change what a point is
 RESERVED_KEYS = ("experiment.seeds", "cases", "scenario.name")
+# Far beyond a real study (the shipped ones have 30-160 points; 200,000 points of 10 s are about four days on
+# two cores) and small enough that setting the points up stays minutes and about a GB, not hours and 70 GB.
+MAX_POINTS = 200_000
+MAX_GRID_VALUES = 10_000
 
 
 class SweepError(ValueError):
@@ -225,12 +235,20 @@ def parse_sweep(data: dict, origin: str, base_dir: Path, path: Path | None = Non
             raise _err(origin, where, "also given in sweep.set; a key is either fixed or swept")
         if not (isinstance(values, list) and values and all(_scalar(v) for v in values)):
             raise _err(origin, where, f"expected a non-empty list of numbers or strings, got {values!r}")
+        if len(values) > MAX_GRID_VALUES:
+            raise _err(origin, where, f"{len(values)} values; a grid axis has at most {MAX_GRID_VALUES:,}")
         if len(set(map(toml_literal, values))) != len(values):
             raise _err(origin, where, f"repeated value in {values!r}")
 
     sample = body.get("sample")
     if sample is not None:
         sample = _sample(origin, sample, set(grid) | set(fixed))
+    factors = {"sweep.cases": len(cases), "sweep.seeds": len(seeds),
+               **{f"sweep.grid.{k}": len(v) for k, v in grid.items()}, "sweep.sample.n": sample["n"] if sample else 1}
+    count = math.prod(factors.values())
+    if count > MAX_POINTS:   # named by its largest factor: the key to shrink
+        raise _err(origin, max(factors, key=factors.get),
+                   f"the sweep has {count:,} points (cases x seeds x grid x sample); at most {MAX_POINTS:,}")
     sweep = Sweep(path, scenario_path, list(cases), list(seeds), dict(fixed), dict(grid), sample, scenario)
     if check_fmus:
         validate(sweep, origin, fmu_dir)
@@ -255,6 +273,8 @@ def _sample(origin, sample, taken: set) -> dict:
     n = sample.get("n")
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise _err(origin, "sweep.sample.n", f"expected an integer >= 1, got {n!r}")
+    if n > MAX_POINTS:
+        raise _err(origin, "sweep.sample.n", f"{n:,} exceeds the bound of {MAX_POINTS:,} sample points")
     if method == "sobol" and n & (n - 1):
         raise _err(origin, "sweep.sample.n", f"sobol needs a power of 2 (its balance properties), got {n}")
     seed = sample.get("seed")

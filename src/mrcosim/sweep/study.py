@@ -11,6 +11,13 @@ Output folder::
                        comfort vs road holding with the Pareto front
     pareto.csv         the non-dominated designs (case and axis values)
 
+The folder gets every protection of ``mrcosim run``'s (``results.study_output``):
+checked before anything runs, a user's own files refused (never overwritten),
+a manifest marking it a sweep's, the lock against a second sweep or run into
+it for the whole sweep, every file written atomically; a full disk is one line
+(``OutputError``), the points finished before it stay, and no temporary file
+is left.
+
 A point's KEY hashes everything its results depend on (``point.point_key``):
 running the same sweep again skips every point whose file exists, so an
 interrupted sweep resumes where it stopped. A failed simulation is a result
@@ -23,32 +30,17 @@ import csv
 import io
 import json
 import math
-import os
-import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from ..master.results import KPI_UNITS
+from ..master.results import KPI_UNITS, atomic_file, check_output, study_output, write_atomic, writing
 from .definition import Sweep, SweepPoint, point_scenario
 from .engine import Engine
 from .point import STATUS_FAILED, STATUS_LOST, STATUS_OK, Bundle, PointTask, point_key
 
 COMFORT = "rms_body_acceleration_wk"      # ISO 2631-1 Wk-weighted RMS body acceleration, m/s2
 ROAD_HOLDING = "rms_dynamic_tyre_load"    # RMS dynamic tyre load kt * tyre deflection, N
-
-
-def write_atomic(path: Path, data: bytes) -> None:
-    """Write a file so that a reader (or a crash) never sees it half written."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
 
 
 def bundle_for(scenario, fmu_dir=None) -> tuple[Bundle, str]:
@@ -63,8 +55,9 @@ def bundle_for(scenario, fmu_dir=None) -> tuple[Bundle, str]:
 class Store:
     """Finished points, one JSON file each under ``points/``."""
 
-    def __init__(self, out: Path):
-        self.folder = Path(out) / "points"
+    def __init__(self, out: Path, kind: str = "sweep"):
+        self.out, self.kind = Path(out), kind
+        self.folder = self.out / "points"
 
     def load(self, key: str) -> dict | None:
         path = self.folder / f"{key}.json"
@@ -75,7 +68,8 @@ class Store:
 
     def save(self, record: dict) -> None:
         text = json.dumps(record, indent=1, allow_nan=True) + "\n"
-        write_atomic(self.folder / f"{record['key']}.json", text.encode("utf-8"))
+        with writing(self.out, self.kind):
+            write_atomic(self.folder / f"{record['key']}.json", text.encode("utf-8"))
 
 
 @dataclass
@@ -108,13 +102,22 @@ def record_of(point: SweepPoint, task: PointTask, result: dict) -> dict:
 def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, scheduler: str | None = None,
               client=None, series: bool = False, progress: bool = True, fmu_dir=None, plots: bool = True,
               log=None) -> SweepOutcome:
-    """Run the sweep's missing points, then write the table and plots (also after Ctrl-C)."""
+    """Run the sweep's missing points, then write the table and plots (also after Ctrl-C); a folder that
+    cannot take them is a results.OutputError, before anything runs."""
     start = time.perf_counter()
     out = Path(out)
+    check_output(out, "sweep")
+    with study_output(out, "sweep", sweep.scenario.name):
+        return _run_sweep(sweep, out, start, workers=workers, scheduler=scheduler, client=client, series=series,
+                          progress=progress, fmu_dir=fmu_dir, plots=plots, log=log)
+
+
+def _run_sweep(sweep, out, start, *, workers, scheduler, client, series, progress, fmu_dir, plots, log):
     bundle, system_file = bundle_for(sweep.scenario, fmu_dir)
     pairs = make_tasks(sweep, bundle, system_file, series)
     store = Store(out)
-    write_atomic(out / "sweep.json", (json.dumps(sweep.resolved(), indent=1) + "\n").encode())
+    with writing(out, "sweep"):
+        write_atomic(out / "sweep.json", (json.dumps(sweep.resolved(), indent=1) + "\n").encode())
     records: dict[str, dict] = {}
     todo = []
     for point, task in pairs:
@@ -132,10 +135,11 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, scheduler:
         rec = record_of(point, task, result)
         records[task.key] = rec
         outcome.ran += 1
-        if series and "columns" in result:
-            _write_series(_series_path(out, point, task), result["columns"])
-        if rec["status"] != STATUS_LOST:
-            store.save(rec)
+        with writing(out, "sweep"):
+            if series and "columns" in result:
+                _write_series(_series_path(out, point, task), result["columns"])
+            if rec["status"] != STATUS_LOST:
+                store.save(rec)
 
     bar = None
     if progress and todo:
@@ -153,9 +157,10 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, scheduler:
         if bar is not None:
             bar.close()
     outcome.rows = [_row(sweep, records[t.key]) for _, t in pairs if t.key in records]
-    outcome.written = write_table(sweep, outcome.rows, out)
-    if plots and outcome.rows:
-        outcome.written += plot_sweep(sweep, outcome.rows, out)
+    with writing(out, "sweep"):
+        outcome.written = write_table(sweep, outcome.rows, out)
+        if plots and outcome.rows:
+            outcome.written += plot_sweep(sweep, outcome.rows, out)
     outcome.wall_time = time.perf_counter() - start
     return outcome
 
@@ -163,10 +168,8 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, scheduler:
 def _write_series(path: Path, columns: dict) -> None:
     import numpy as np
     from ..master.results import write_csv
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    write_csv(tmp, {k: np.asarray(v) for k, v in columns.items()})
-    os.replace(tmp, path)
+    with atomic_file(path) as tmp:
+        write_csv(tmp, {k: np.asarray(v) for k, v in columns.items()})
 
 
 def _series_path(out: Path, point: SweepPoint, task: PointTask) -> Path:

@@ -54,11 +54,12 @@ from typing import Callable
 
 import numpy as np
 
+from ..master.results import check_output, study_output, write_atomic, writing
 from .definition import (Sweep, SweepError, SweepPoint, _check_axis_key, _err, _scalar, only_table, parse_sweep,
                          point_scenario, read_toml, toml_literal)
 from .engine import Engine
 from .point import STATUS_OK
-from .study import Store, bundle_for, record_of, write_atomic
+from .study import Store, bundle_for, record_of
 
 TUNE_KEYS = {"scenario", "case", "baseline", "train_seeds", "test_seeds", "set", "train_set", "objective",
              "parameters", "nelder_mead"}
@@ -379,11 +380,18 @@ def _stats(values) -> tuple[float, float]:
 
 def tune(spec: TuneSpec, out: Path, *, workers: int | None = None, scheduler: str | None = None, client=None,
          fmu_dir=None, progress: bool = True, log=print) -> dict:
-    """Search on the training seeds, then report baseline, untuned and tuned on train and test seeds."""
+    """Search on the training seeds, then report baseline, untuned and tuned on train and test seeds; the
+    folder ``out`` is protected as a sweep's is (results.study_output)."""
     start = time.perf_counter()
     out = Path(out)
+    check_output(out, "tune")
+    with study_output(out, "tune", spec.train.scenario.name):
+        return _tune(spec, out, start, workers, scheduler, client, fmu_dir, progress, log)
+
+
+def _tune(spec, out, start, workers, scheduler, client, fmu_dir, progress, log) -> dict:
     bundle, system_file = bundle_for(spec.train.scenario, fmu_dir)
-    store = Store(out)
+    store = Store(out, "tune")
     digits = spec.digits
 
     def rounded(v, p):
@@ -440,7 +448,8 @@ def tune(spec: TuneSpec, out: Path, *, workers: int | None = None, scheduler: st
            "nm_message": result.nm_message, "candidates": len(result.history), "points_run": ev.points_run,
            "search_wall_time": search_s, "wall_time": total, "report": report,
            "history": [{"candidate": c, "J": v} for c, v in result.history]}
-    write_atomic(out / "tune.json", (json.dumps(doc, indent=1, allow_nan=True) + "\n").encode())
+    with writing(out, "tune"):
+        write_atomic(out / "tune.json", (json.dumps(doc, indent=1, allow_nan=True) + "\n").encode())
     return doc
 
 
