@@ -199,13 +199,14 @@ def time_container(scenario, case: str, seed, overrides, native_dir: Path, work:
     connections itself: the master's ``sequential-transfer``) and one fmi2GetReal of the three KPI
     outputs into preallocated arrays; initialization is not counted."""
     import ctypes
-    from fmpy import extract, read_model_description
+    from fmpy import read_model_description
     from fmpy.fmi2 import FMU2Slave
+    from mrcosim.archive import extract_temp
     from mrcosim.exchange.container import export_container
     fmu = export_container(scenario, case, out=work / f"{case}-container.fmu", seed=seed, fmu_dir=native_dir,
                            overrides=overrides)
     md = read_model_description(fmu)
-    unzip = extract(fmu)
+    unzip = str(extract_temp(fmu))
     names = ("body_acceleration", "suspension_deflection", "tyre_deflection")
     refs = {v.name: v.valueReference for v in md.modelVariables}
     slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,

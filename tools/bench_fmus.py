@@ -30,9 +30,10 @@ import tempfile
 import time
 from pathlib import Path
 
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi2 import FMU2Slave
 
+from mrcosim.archive import extract_temp
 from mrcosim.build import all_specs, build_all
 from mrcosim.native import toolchain
 from mrcosim.physics import actuator, control, damper, road, vehicle
@@ -102,7 +103,7 @@ def direct_runner(name: str, variant: str | None):
 
 def _open(fmu: Path, variant_key: str | None, variant: str | None):
     md = read_model_description(str(fmu))
-    unzip = extract(str(fmu))
+    unzip = str(extract_temp(fmu))
     slave = FMU2Slave(guid=md.guid, unzipDirectory=unzip, modelIdentifier=md.coSimulation.modelIdentifier,
                       instanceName="bench")
     slave.instantiate()

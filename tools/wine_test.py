@@ -24,11 +24,11 @@ import subprocess
 import sys
 import tempfile
 import time
-import zipfile
 from pathlib import Path
 
 from fmpy import read_model_description
 
+from mrcosim.archive import extract
 from mrcosim.build import all_specs, build_all
 from mrcosim.native import toolchain
 from mrcosim.spec import NOMINAL_INPUTS
@@ -125,8 +125,7 @@ def main(argv=None) -> int:
         failures = differing = 0
         for name in sorted(VARIANTS):
             folder = work / "unpacked" / name
-            with zipfile.ZipFile(fmus / f"{name}.fmu") as zf:
-                zf.extractall(folder)
+            extract(fmus / f"{name}.fmu", folder)
             md = read_model_description(str(folder / "modelDescription.xml"))
             ident = md.coSimulation.modelIdentifier
             for vid, values in VARIANTS[name]:

@@ -17,10 +17,23 @@ or folder:
   (two entries of one name: a checker may read one while an extractor writes
   the other).
 
+It also bounds what the archive expands to, from the sizes its central
+directory declares (Python's zipfile never writes more than an entry
+declares: a lying entry fails its CRC check instead): at most ``MAX_ENTRIES``
+entries, ``MAX_TOTAL`` bytes in all (our FMUs expand to about 1 MB, an SSP's
+nested FMUs are extracted one by one, each checked again), and, once it
+expands to more than ``RATIO_FLOOR``, at most ``MAX_RATIO`` times its
+compressed size, and so is each entry of more than ``ENTRY_RATIO_FLOOR`` (a
+bomb hidden beside real content); a 1.7 MB zip bomb that expands to 1 GiB is
+refused before a byte is written.
+
 ``extract(path, dest)`` checks first, then extracts into ``dest`` (created if
-missing) and returns it. ``entry_problems(path)`` gives every unsafe entry as
-text (for ``mrcosim validate``, which reports all of them) instead of raising
-at the first.
+missing) and returns it; on any failure (a full disk, a corrupt entry) what it
+wrote is removed and the error is one ``ArchiveError`` line naming the archive.
+``extract_temp(path)`` does the same into a new temporary folder (what
+``fmpy.extract`` did: every extraction of the project goes through here).
+``entry_problems(path)`` gives every unsafe entry as text (for ``mrcosim
+validate``, which reports all of them) instead of raising at the first.
 
 Messages name entries with ``repr`` so that control characters cannot forge
 the output; they never show the content of any file.
@@ -37,14 +50,24 @@ from __future__ import annotations
 import contextlib
 import os
 import re
+import shutil
 import stat
+import tempfile
 import zipfile
+import zlib
 from pathlib import Path
 
 _DRIVE = re.compile(r"^[A-Za-z]:")
 _UNIX_CREATOR = 3   # ZipInfo.create_system of archives made on Unix-like systems
 _BAD_TYPES = {stat.S_IFLNK: "a symbolic link", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
               stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket"}
+
+
+MAX_ENTRIES = 65_536
+MAX_TOTAL = 1 << 29          # 512 MiB expanded
+MAX_RATIO = 100              # expanded / compressed, over the whole archive
+RATIO_FLOOR = 1 << 24        # 16 MiB: an archive expanding to less cannot fill a disk, whatever its ratio
+ENTRY_RATIO_FLOOR = 1 << 20  # 1 MiB: a smaller entry may compress as well as it likes (text, tables of zeros)
 
 
 class ArchiveError(ValueError):
@@ -87,10 +110,37 @@ def _entries(path) -> list[zipfile.ZipInfo]:
         raise ArchiveError(f"cannot read archive {path}: not a zip archive") from None
 
 
+def _mib(n: int) -> str:
+    return f"{n / (1 << 20):.1f} MiB" if n >= 1 << 20 else f"{n / 1024:.1f} KiB"
+
+
+def _ratio(what: str, size: int, packed: int) -> str:
+    return (f"{what} expands {size / max(packed, 1):.0f} times (to {_mib(size)} from {_mib(packed)}), more than "
+            f"the bound of {MAX_RATIO} times")
+
+
+def size_problem(infos: list[zipfile.ZipInfo]) -> str | None:
+    """Why the archive must not be extracted for its size (module docstring), or None."""
+    if len(infos) > MAX_ENTRIES:
+        return f"has {len(infos):,} entries, more than the bound of {MAX_ENTRIES:,}"
+    total = sum(i.file_size for i in infos)
+    packed = sum(i.compress_size for i in infos)
+    if total > MAX_TOTAL:
+        return f"expands to {_mib(total)}, more than the bound of {_mib(MAX_TOTAL)}"
+    if total > RATIO_FLOOR and total > MAX_RATIO * max(packed, 1):
+        return _ratio("it", total, packed)
+    bomb = next((i for i in infos if i.file_size > ENTRY_RATIO_FLOOR and i.file_size > MAX_RATIO * i.compress_size),
+                None)
+    return None if bomb is None else _ratio(f"entry {bomb.filename!r}", bomb.file_size, bomb.compress_size)
+
+
 def entry_problems(path) -> list[str]:
-    """Every unsafe entry of the archive at ``path``, one line each (empty: safe to extract)."""
-    problems, seen = [], set()
-    for info in _entries(path):
+    """Every unsafe entry of the archive at ``path``, one line each, and its size if unbounded (empty: safe
+    to extract)."""
+    infos = _entries(path)
+    size = size_problem(infos)
+    problems, seen = [size] if size else [], set()
+    for info in infos:
         why = entry_problem(info)
         if why is None and info.filename in seen:
             why = "appears twice"
@@ -109,18 +159,53 @@ def check_archive(path) -> None:
 
 
 def extract(path, dest) -> Path:
-    """Check the archive's entries, then extract it into ``dest``; returns ``dest``."""
+    """Check the archive's entries and size, then extract it into ``dest``; returns ``dest``. On failure
+    nothing it wrote is left (``dest`` itself goes if this call created it)."""
     check_archive(path)
     dest = Path(dest)
-    dest.mkdir(parents=True, exist_ok=True)
-    root = dest.resolve()
-    with zipfile.ZipFile(path) as zf:
-        for info in zf.infolist():
-            target = (root / info.filename).resolve()
-            if target != root and root not in target.parents:   # a symlink already in dest, say
-                raise ArchiveError(f"archive {path}: entry {info.filename!r} would be written outside {dest}")
-            zf.extract(info, root)
+    created = not dest.exists()
+    new: list[Path] = []   # what this call made, parents before children
+    try:
+        dest.mkdir(parents=True, exist_ok=True)
+        root = dest.resolve()
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                target = (root / info.filename).resolve()
+                if target != root and root not in target.parents:   # a symlink already in dest, say
+                    raise ArchiveError(f"archive {path}: entry {info.filename!r} would be written outside {dest}")
+                new += [p for p in [*reversed(target.relative_to(root).parents), target.relative_to(root)]
+                        if p != Path(".") and not (root / p).exists()]
+                zf.extract(info, root)
+    except BaseException as exc:
+        if created:
+            shutil.rmtree(dest, ignore_errors=True)
+        else:
+            for rel in reversed(new):
+                _remove(root / rel)
+        if isinstance(exc, OSError):
+            raise ArchiveError(f"cannot extract archive {path} into {dest}: "
+                               f"{exc.strerror or type(exc).__name__}") from None
+        if isinstance(exc, (zipfile.BadZipFile, EOFError, zlib.error)):
+            raise ArchiveError(f"cannot extract archive {path}: {exc}") from None
+        raise
     return dest
+
+
+def extract_temp(path, prefix: str = "mrcosim-fmu-") -> Path:
+    """``extract`` into a new temporary folder (removed again if the extraction fails); returns it."""
+    folder = Path(tempfile.mkdtemp(prefix=prefix))
+    try:
+        return extract(path, folder)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
 
 
 @contextlib.contextmanager

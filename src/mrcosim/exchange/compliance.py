@@ -230,9 +230,8 @@ def run_c_host(exe: Path, fmu: Path, settings: dict, stop: float, step: float, w
     import numpy as np
     from fmpy import read_model_description
     md = read_model_description(str(fmu))
-    unzipped = Path(workdir) / Path(fmu).stem
-    with zipfile.ZipFile(fmu) as zf:
-        zf.extractall(unzipped)
+    from ..archive import extract
+    unzipped = extract(fmu, Path(workdir) / Path(fmu).stem)   # checked and bounded (mrcosim.archive)
     variables = {v.name: v for v in md.modelVariables}
     outputs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
     ident = md.coSimulation.modelIdentifier
@@ -365,14 +364,15 @@ def _robustness_main(fmu_path: str, only=None) -> int:
     import gc
     from ctypes import byref
 
-    from fmpy import extract, read_model_description
+    from fmpy import read_model_description
     from fmpy.fmi1 import FMICallException
     from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE,
                            fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, free)
     from fmpy.logging import addLoggerProxy
 
+    from ..archive import extract_temp
     md = read_model_description(fmu_path)
-    unzipdir = extract(fmu_path)
+    unzipdir = str(extract_temp(fmu_path))   # checked and bounded (mrcosim.archive)
     ident = md.coSimulation.modelIdentifier
     log: list[tuple[str, int, str]] = []
 

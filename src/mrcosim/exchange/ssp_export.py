@@ -30,7 +30,6 @@ FMU paths after extraction into a folder.
 from __future__ import annotations
 
 import shutil
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -194,8 +193,11 @@ def read_ssp(path, folder=None) -> SspContent:
     with zipfile.ZipFile(path) as zf:
         if "SystemStructure.ssd" not in zf.namelist():
             raise SystemStructureError(f"{path} is not an SSP archive: it has no SystemStructure.ssd")
-        folder = Path(folder) if folder else Path(tempfile.mkdtemp(prefix="mrcosim-ssp-"))
-        zf.extractall(folder)
+    from ..archive import ArchiveError, extract, extract_temp
+    try:   # checked and bounded; nothing is left if it fails
+        folder = extract(path, folder) if folder else extract_temp(path, "mrcosim-ssp-")
+    except ArchiveError as exc:
+        raise SystemStructureError(str(exc)) from None
     ssd_path = folder / "SystemStructure.ssd"
     try:
         system = ssp.read_ssd(ssd_path)

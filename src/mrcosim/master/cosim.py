@@ -122,12 +122,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from fmpy import extract, read_model_description
+from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
     fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi2 import calloc, free
 
+from ..archive import ArchiveError, extract_temp
 from ..physics.limits import INT32_MAX, INT32_MIN
 from .ssp import SystemStructure
 
@@ -205,7 +206,13 @@ class Slave:
         del self.messages[:-50]
 
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = True):
-        self.unzipdir = str(self.path) if self.path.is_dir() else extract(str(self.path))
+        if self.path.is_dir():
+            self.unzipdir = str(self.path)
+        else:
+            try:   # checked and bounded, removed again if it fails (mrcosim.archive)
+                self.unzipdir = str(extract_temp(self.path))
+            except ArchiveError as exc:
+                raise CoSimulationError(f"FMU '{self.name}': {exc}", self.name) from None
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
                              modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
         _LOG_ROUTES[self.name] = self
@@ -266,7 +273,7 @@ class Slave:
                     pass
             self.fmu = None
         if self.unzipdir is not None and self.unzipdir != str(self.path):
-            # fmpy's extract() makes one folder per instance (about 1.1 MB for ours) and never removes it;
+            # one extracted folder per instance (about 1.1 MB for ours), nobody else removes it;
             # the FMU's libraries stay mapped, so on Linux the folder can go while they are loaded.
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             self.unzipdir = None
