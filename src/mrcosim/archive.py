@@ -44,10 +44,19 @@ accord and never cleans up (libcosim unpacks every FMU there) or hands the
 variable to processes it spawns (Dask's worker processes): give it a folder of
 its own and remove that folder afterwards. Python's own ``tempfile`` caches
 its directory at first use and does not see the change.
+
+``scratch_dir(prefix)``: a new private folder ``<TMPDIR>/<prefix>*`` (the
+engine's workers, the container engine, libcosim) that records its owner in
+``.mrcosim-owner.json``: pid, the process's start time (a pid can be reused)
+and the user. Each call first removes the folders of that prefix whose
+process is gone, which a ``kill -9`` left behind: only folders of this user
+(the folder's owner and the note agree), never one whose process still runs
+(same pid, same start time), never one without a readable note.
 """
 from __future__ import annotations
 
 import contextlib
+import json
 import os
 import re
 import shutil
@@ -220,3 +229,56 @@ def temp_dir_env(folder):
             os.environ.pop("TMPDIR", None)
         else:
             os.environ["TMPDIR"] = saved
+
+
+OWNER_NOTE = ".mrcosim-owner.json"
+_uid = getattr(os, "getuid", lambda: 0)   # no users to tell apart where there is no getuid
+
+
+def _start_time(pid: int) -> float | None:
+    """When process ``pid`` started (s since the epoch), None if there is no such process."""
+    import psutil
+    try:
+        return psutil.Process(pid).create_time()
+    except psutil.NoSuchProcess:
+        return None
+    except psutil.Error:   # exists, but cannot be read: treat as alive
+        return -1.0
+
+
+def _stale(folder: Path) -> bool:
+    """A scratch folder of this user whose process is gone (module docstring)."""
+    try:
+        if folder.is_symlink() or not folder.is_dir() or folder.stat().st_uid != _uid():
+            return False
+        note = json.loads((folder / OWNER_NOTE).read_text(encoding="utf-8"))
+        pid, uid, started = int(note["pid"]), int(note["uid"]), float(note["started"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return False
+    if uid != _uid():
+        return False
+    now = _start_time(pid)
+    return now is None or (now >= 0 and abs(now - started) > 0.01)
+
+
+def scratch_dir(prefix: str) -> Path:
+    """A new temporary folder that names its owner; removes the folders of ``prefix`` that killed
+    processes left (module docstring)."""
+    base = Path(tempfile.gettempdir())
+    with contextlib.suppress(OSError):
+        for folder in base.glob(f"{prefix}*"):
+            if _stale(folder):
+                shutil.rmtree(folder, ignore_errors=True)
+    folder = Path(tempfile.mkdtemp(prefix=prefix))
+    try:
+        import getpass
+        try:
+            user = getpass.getuser()
+        except (KeyError, OSError):
+            user = ""
+        (folder / OWNER_NOTE).write_text(json.dumps({"pid": os.getpid(), "uid": _uid(), "user": user,
+                                                     "started": _start_time(os.getpid())}), encoding="utf-8")
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return folder

@@ -34,7 +34,6 @@ from __future__ import annotations
 
 import math
 import shutil
-import tempfile
 import time as _time
 from ctypes import POINTER, c_double, c_int, c_int64, c_size_t, c_uint32
 from dataclasses import dataclass, field
@@ -43,7 +42,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import metrics
-from ..archive import temp_dir_env
+from ..archive import scratch_dir, temp_dir_env
 from ..master.run import KPI_SIGNALS
 from .ssp_export import read_ssp, remove
 
@@ -149,7 +148,7 @@ def run_libcosim(ssp_path, *, step: float | None = None, stop_time: float | None
     content = _read_checked(ssp_path)
     # libcosim unpacks each FMU into the temp dir and leaves it there: give it a scratch TMPDIR of its own,
     # removed (with what it unpacked) when the run ends
-    scratch = tempfile.mkdtemp(prefix="mrcosim-libcosim-")
+    scratch = str(scratch_dir("mrcosim-libcosim-"))   # names its owner: a kill -9's is removed later
     execution = None
     try:
         with temp_dir_env(scratch):

@@ -38,10 +38,10 @@ from __future__ import annotations
 
 import math
 import shutil
-import tempfile
 from ctypes import c_double, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
+from ..archive import scratch_dir
 from ..exchange.container import ContainerError, transfer_order, write_container
 from .cosim import (_TRUE, ConfigurationError, CoSimulation, CoSimulationError, Slave, _failure, _untyped)
 
@@ -94,7 +94,7 @@ class ContainerRun:
     # ------------------------------------------------------------------ run
     def initialize(self):
         cosim = self.cosim
-        self._folder = tempfile.mkdtemp(prefix="mrcosim-container-")
+        self._folder = str(scratch_dir("mrcosim-container-"))   # names its owner: a kill -9's is removed later
         try:
             path = write_container(cosim, Path(self._folder) / "QuarterCar", step=cosim.step_size,
                                    stop=cosim.stop_time, ports=True, unpacked=True,

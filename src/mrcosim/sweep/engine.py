@@ -25,11 +25,10 @@ from __future__ import annotations
 import logging
 import os
 import shutil
-import tempfile
 import uuid
 from typing import Callable, Iterable
 
-from ..archive import temp_dir_env
+from ..archive import scratch_dir, temp_dir_env
 from .point import STATUS_LOST, Bundle, PointTask, run_point
 
 DEFAULT_RETRIES = 3
@@ -89,7 +88,7 @@ class Engine:
             # the workers' temp dir is the engine's own: whatever a worker extracts there (FMUs, bundles) goes
             # when the engine closes, also when a worker was killed mid-point or Ctrl-C stopped it
             # (TMPDIR set while the worker processes are spawned: they inherit it before Python starts)
-            self._scratch = tempfile.mkdtemp(prefix="mrcosim-engine-")
+            self._scratch = str(scratch_dir("mrcosim-engine-"))   # names its owner: a kill -9's is removed later
             with temp_dir_env(self._scratch), dask.config.set(WORKER_CONFIG):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              host="127.0.0.1", dashboard_address=None,
