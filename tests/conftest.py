@@ -39,6 +39,16 @@ def fmu_dirs(fmu_dir, native_fmu_dir) -> dict[str, Path]:
     return {"python": fmu_dir, "native": native_fmu_dir}
 
 
+@pytest.fixture
+def own_tmpdir(tmp_path, monkeypatch) -> Path:
+    """A TMPDIR of the test's own (child processes, and tempfile in this one): what is left there, was left."""
+    folder = tmp_path / "tmpdir"
+    folder.mkdir()
+    monkeypatch.setenv("TMPDIR", str(folder))
+    monkeypatch.setattr(tempfile, "tempdir", str(folder))
+    return folder
+
+
 @pytest.fixture(scope="session")
 def c_host(tmp_path_factory) -> Path:
     # src/mrcosim/native/fmu_host.c: `mrcosim validate` compiles and runs it too

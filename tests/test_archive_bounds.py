@@ -38,17 +38,6 @@ def exported_ssp(fmu_dir, tmp_path_factory):
                       seed=2, fmu_dir=fmu_dir, stop_time=0.01, overrides=["experiment.warmup=0.0"])
 
 
-@pytest.fixture
-def own_tmpdir(tmp_path, monkeypatch):
-    """A TMPDIR of the test's own, for the child processes and for tempfile in this one."""
-    import tempfile
-    folder = tmp_path / "tmpdir"
-    folder.mkdir()
-    monkeypatch.setenv("TMPDIR", str(folder))
-    monkeypatch.setattr(tempfile, "tempdir", str(folder))
-    return folder
-
-
 def test_a_zip_bomb_is_refused_by_its_ratio_naming_archive_and_bound(fmu_dir, tmp_path):
     bomb = bombed(fmu_dir / "Damper.fmu", tmp_path / "Damper.fmu")
     with pytest.raises(ArchiveError) as info:

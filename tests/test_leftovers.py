@@ -24,15 +24,6 @@ BUMP = REPO / "scenarios" / "bump.toml"
 SCENARIO = REPO / "scenarios" / "paper-table4.toml"
 
 
-@pytest.fixture
-def own_tmpdir(tmp_path, monkeypatch):
-    folder = tmp_path / "tmpdir"
-    folder.mkdir()
-    monkeypatch.setenv("TMPDIR", str(folder))
-    monkeypatch.setattr(tempfile, "tempdir", str(folder))
-    return folder
-
-
 ENGINE = """
 import sys, time
 from mrcosim.sweep.engine import Engine

@@ -54,7 +54,7 @@ SAMPLE_KEYS = {"method", "n", "seed", "ranges"}
 SAMPLE_METHODS = ("sobol", "lhs")
 # keys the sweep owns itself (the seed axis) or that would change what a point is
 RESERVED_KEYS = ("experiment.seeds", "cases", "scenario.name")
-# Far beyond a real study (the shipped ones have 30-160 points; 200,000 points of 10 s are about four days on
+# Far beyond a real study (the shipped ones have 30-160 points; 200,000 points of 10 s are 3-5 days on
 # two cores) and small enough that setting the points up stays minutes and about a GB, not hours and 70 GB.
 MAX_POINTS = 200_000
 MAX_GRID_VALUES = 10_000
