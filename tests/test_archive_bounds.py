@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 from mrcosim import archive
-from mrcosim.archive import ArchiveError, check_archive, extract, extract_temp
+from mrcosim.archive import ArchiveError, check_archive, extract
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
@@ -136,9 +136,9 @@ def test_the_master_loads_fmus_through_the_bounded_extraction(fmu_dir, tmp_path,
 
 
 def test_extract_temp_gives_a_new_folder_and_removes_it_on_failure(fmu_dir, own_tmpdir, monkeypatch):
-    folder = extract_temp(fmu_dir / "Damper.fmu")
+    folder = archive.extract_temp(fmu_dir / "Damper.fmu")
     assert (folder / "modelDescription.xml").is_file() and folder.parent == own_tmpdir
     monkeypatch.setattr(zipfile.ZipFile, "extract", _failing_extract(1))
     with pytest.raises(ArchiveError):
-        extract_temp(fmu_dir / "Damper.fmu")
+        archive.extract_temp(fmu_dir / "Damper.fmu")
     assert list(own_tmpdir.iterdir()) == [folder]

@@ -16,7 +16,6 @@ from pathlib import Path
 import pytest
 
 from mrcosim import archive, cli
-from mrcosim.archive import OWNER_NOTE, scratch_dir
 
 REPO = Path(__file__).resolve().parents[1]
 SRC = REPO / "src"
@@ -51,35 +50,35 @@ def test_the_engine_folder_of_a_killed_sweep_is_removed_at_the_next_start(own_tm
 
 
 def _note(folder: Path, **changes) -> None:
-    note = json.loads((folder / OWNER_NOTE).read_text())
-    (folder / OWNER_NOTE).write_text(json.dumps({**note, **changes}))
+    note = json.loads((folder / archive.OWNER_NOTE).read_text())
+    (folder / archive.OWNER_NOTE).write_text(json.dumps({**note, **changes}))
 
 
 def test_scratch_folders_of_live_processes_and_other_users_are_kept(own_tmpdir):
-    live = scratch_dir("mrcosim-x-")                  # this process's: alive
-    other_user = scratch_dir("mrcosim-x-")
+    live = archive.scratch_dir("mrcosim-x-")                  # this process's: alive
+    other_user = archive.scratch_dir("mrcosim-x-")
     _note(other_user, pid=2 ** 22 + 1, uid=os.getuid() + 1)
     no_note = Path(tempfile.mkdtemp(prefix="mrcosim-x-"))
-    reused = scratch_dir("mrcosim-x-")                # a live pid (ours) that started at another time
-    _note(reused, started=json.loads((reused / OWNER_NOTE).read_text())["started"] - 3600.0)
-    gone = scratch_dir("mrcosim-x-")
+    reused = archive.scratch_dir("mrcosim-x-")                # a live pid (ours) that started at another time
+    _note(reused, started=json.loads((reused / archive.OWNER_NOTE).read_text())["started"] - 3600.0)
+    gone = archive.scratch_dir("mrcosim-x-")
     _note(gone, pid=2 ** 22 + 1)                      # above Linux's pid_max: no such process
-    other_prefix = scratch_dir("mrcosim-y-")
+    other_prefix = archive.scratch_dir("mrcosim-y-")
     _note(other_prefix, pid=2 ** 22 + 1)
     kept = [live, other_user, no_note, other_prefix]
     if os.getuid() == 0:                              # a folder another user owns, whatever its note says
-        foreign = scratch_dir("mrcosim-x-")
+        foreign = archive.scratch_dir("mrcosim-x-")
         _note(foreign, pid=2 ** 22 + 1)
         os.chown(foreign, 12345, 12345)
         kept.append(foreign)
-    new = scratch_dir("mrcosim-x-")
+    new = archive.scratch_dir("mrcosim-x-")
     assert sorted(own_tmpdir.iterdir()) == sorted([*kept, new])
     assert not reused.exists() and not gone.exists()
 
 
 def test_the_owner_note_names_pid_user_and_start_time(own_tmpdir):
     import psutil
-    note = json.loads((scratch_dir("mrcosim-x-") / OWNER_NOTE).read_text())
+    note = json.loads((archive.scratch_dir("mrcosim-x-") / archive.OWNER_NOTE).read_text())
     assert note["pid"] == os.getpid() and note["uid"] == os.getuid()
     assert note["started"] == psutil.Process().create_time()
 

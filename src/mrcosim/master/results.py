@@ -268,8 +268,8 @@ _LEGACY = re.compile(r"(summary\.json|time_histories\.png|kpis\.png|[A-Za-z0-9][
 _PART = ".mrcosim-part-"   # in the name of write_atomic's temporary files
 _PART_NAME = re.compile(r"(?:.*/)?\.[^/]+" + re.escape(_PART) + r"[^/]*")
 _POINT = r"points/[0-9a-f]{16,64}\.json"
-# The files a study of each kind may hold (study_output); ``head`` is the file that marks a folder written
-# before the manifest existed.
+# The files a study of each kind may hold (study_output); _HEAD: the file (and a key in it) that marks a
+# study's folder written before the manifest existed.
 _STUDY_FILES = {
     "sweep": re.compile(rf"(sweep\.json|points\.parquet|points\.csv|pareto\.csv|{_POINT}|series/[^/]+\.csv|"
                         r"plots/[^/]+\.png)"),
@@ -566,7 +566,8 @@ def _write_all(result, folder: Path) -> list[str]:
         written += [f"{run.label}/results.csv", f"{run.label}/results.mat"]
     written += [p.relative_to(folder).as_posix() for p in plot(result, folder)]
     text = json.dumps(summary(result), indent=2) + "\n"
-    (folder / MANIFEST).write_text(json.dumps({"written_by": "mrcosim", "scenario": result.scenario.name,
+    (folder / MANIFEST).write_text(json.dumps({"written_by": "mrcosim", "kind": "run",
+                                               "scenario": result.scenario.name,
                                                "files": written + ["summary.json"]}, indent=2) + "\n",
                                    encoding="utf-8")
     (folder / "summary.json").write_text(text, encoding="utf-8")
