@@ -14,11 +14,12 @@ from pathlib import Path
 
 import pytest
 
+import mrcosim
 from mrcosim import archive
 from mrcosim.archive import ArchiveError, check_archive, extract
 
 REPO = Path(__file__).resolve().parents[1]
-SRC = REPO / "src"
+SRC = Path(mrcosim.__file__).resolve().parents[1]   # the mrcosim under test, for child processes
 SCENARIOS = REPO / "scenarios"
 BOMB = 20 << 20   # 20 MiB of zeros: about 20 KB deflated, a ratio near 1000
 

@@ -15,10 +15,11 @@ from pathlib import Path
 
 import pytest
 
+import mrcosim
 from mrcosim import archive, cli
 
 REPO = Path(__file__).resolve().parents[1]
-SRC = REPO / "src"
+SRC = Path(mrcosim.__file__).resolve().parents[1]   # the mrcosim under test, for child processes
 BUMP = REPO / "scenarios" / "bump.toml"
 SCENARIO = REPO / "scenarios" / "paper-table4.toml"
 
@@ -147,8 +148,8 @@ def test_a_really_full_disk_is_one_line_and_leaves_nothing(full_disk, tmp_path, 
     assert "Traceback" not in proc.stderr and len(errors) == 1, proc.stderr
     assert "no space left on device" in errors[0]
     left = sorted(p.relative_to(full_disk).as_posix() for p in full_disk.rglob("*")
-                  if p.is_file() and p.name != "filler" and p.stat().st_size > 0)
-    assert left == []   # at most empty files (the lock), nothing half written
+                  if p.is_file() and p.name not in ("filler", ".out.mrcosim.lock"))
+    assert left == []   # the (empty) lock file stays, as filelock keeps it; nothing else, not even empty
 
 
 def test_run_results_follow_the_umask(tmp_path, fmu_dir):

@@ -16,12 +16,13 @@ from pathlib import Path
 
 import pytest
 
+import mrcosim
 import mrcosim.master.results as results
 from mrcosim import cli
 from mrcosim.sweep import study
 
 REPO = Path(__file__).resolve().parents[1]
-SRC = REPO / "src"
+SRC = Path(mrcosim.__file__).resolve().parents[1]   # the mrcosim under test, for child processes
 SCENARIO = REPO / "scenarios" / "paper-table4.toml"
 BUMP = REPO / "scenarios" / "bump.toml"
 
