@@ -50,6 +50,34 @@ def test_the_engine_folder_of_a_killed_sweep_is_removed_at_the_next_start(own_tm
     assert [p for p in own_tmpdir.iterdir() if p.name.startswith("mrcosim-")] == []   # (dask purges its own)
 
 
+EXTRACT = """
+import sys, time
+from mrcosim.archive import extract_temp
+print(extract_temp(sys.argv[1]), flush=True)
+time.sleep(120)
+"""
+
+
+def test_the_fmu_extraction_of_a_killed_run_is_removed_at_the_next_load(own_tmpdir, fmu_dir):
+    from mrcosim.master.cosim import Slave
+    proc = subprocess.Popen([sys.executable, "-c", EXTRACT, str(fmu_dir / "Damper.fmu")], stdout=subprocess.PIPE,
+                            text=True, env=dict(os.environ, PYTHONPATH=str(SRC)))
+    try:
+        killed = Path(proc.stdout.readline().strip())
+        assert (killed / "modelDescription.xml").is_file()
+    finally:
+        proc.kill()
+        proc.communicate()
+    slave = Slave("Damper", fmu_dir / "Damper.fmu")
+    slave.load()
+    slave.instantiate(0.0, 1.0)
+    try:
+        assert not killed.exists() and Path(slave.unzipdir).is_dir()
+    finally:
+        slave.free()
+    assert list(own_tmpdir.iterdir()) == []
+
+
 def _note(folder: Path, **changes) -> None:
     note = json.loads((folder / archive.OWNER_NOTE).read_text())
     (folder / archive.OWNER_NOTE).write_text(json.dumps({**note, **changes}))

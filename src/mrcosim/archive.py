@@ -30,7 +30,7 @@ refused before a byte is written.
 ``extract(path, dest)`` checks first, then extracts into ``dest`` (created if
 missing) and returns it; on any failure (a full disk, a corrupt entry) what it
 wrote is removed and the error is one ``ArchiveError`` line naming the archive.
-``extract_temp(path)`` does the same into a new temporary folder (what
+``extract_temp(path)`` does the same into a new ``scratch_dir`` (what
 ``fmpy.extract`` did: every extraction of the project goes through here).
 ``entry_problems(path)`` gives every unsafe entry as text (for ``mrcosim
 validate``, which reports all of them) instead of raising at the first.
@@ -46,7 +46,7 @@ its own and remove that folder afterwards. Python's own ``tempfile`` caches
 its directory at first use and does not see the change.
 
 ``scratch_dir(prefix)``: a new private folder ``<TMPDIR>/<prefix>*`` (the
-engine's workers, the container engine, libcosim) that records its owner in
+engine's workers, the container engine, libcosim, extracted FMUs and SSPs) that records its owner in
 ``.mrcosim-owner.json``: pid, the process's start time (a pid can be reused)
 and the user. Each call first removes the folders of that prefix whose
 process is gone, which a ``kill -9`` left behind: only folders of this user
@@ -201,8 +201,9 @@ def extract(path, dest) -> Path:
 
 
 def extract_temp(path, prefix: str = "mrcosim-fmu-") -> Path:
-    """``extract`` into a new temporary folder (removed again if the extraction fails); returns it."""
-    folder = Path(tempfile.mkdtemp(prefix=prefix))
+    """``extract`` into a new scratch folder (``scratch_dir``: a kill -9's is removed later; this one is
+    removed again if the extraction fails); returns it."""
+    folder = scratch_dir(prefix)
     try:
         return extract(path, folder)
     except BaseException:

@@ -25,7 +25,6 @@ the archive's (every ``source`` in one folder of the archive).
 from __future__ import annotations
 
 import shutil
-import tempfile
 import zipfile
 from pathlib import Path
 
@@ -135,8 +134,8 @@ def open_ssp(path: str | Path):
     path = Path(path)
     if not zipfile.is_zipfile(path):
         raise SystemStructureError(f"{path} is not an SSP archive (zip)")
-    from ..archive import ArchiveError, extract
-    folder = Path(tempfile.mkdtemp(prefix="mrcosim-ssp-"))
+    from ..archive import ArchiveError, extract, scratch_dir
+    folder = scratch_dir("mrcosim-ssp-")   # names its owner: a kill -9's is removed later
     try:
         with zipfile.ZipFile(path) as zf:
             if "SystemStructure.ssd" not in zf.namelist():
