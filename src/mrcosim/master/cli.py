@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def cmd_run(args) -> int:
-    from ..cli import UserError
+    from ..errors import UserError
     from .cosim import ConfigurationError
     from .results import table
     from .run import run
@@ -28,11 +28,12 @@ def cmd_run(args) -> int:
         else:
             scenario = load_scenario(source, overrides)
         out = Path(args.out) if args.out else Path("out") / scenario.name
-        if getattr(args, "jobs", 1) == 1 or extracted is not None:
+        # --jobs and its engine come from the sweep layer above (mrcosim.sweep.cli.register adds them)
+        on_engine = getattr(args, "run_on_engine", None)
+        if on_engine is None or args.jobs == 1 or extracted is not None:
             result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True)
         else:   # the cases x seeds on the sweep engine (same results, same files, same order)
-            from ..sweep.cli import run_on_engine
-            result = run_on_engine(scenario, args, fmu_dir, out)
+            result = on_engine(scenario, args, fmu_dir, out)
     except (ScenarioError, ConfigurationError, SystemStructureError, OutputError) as exc:
         if getattr(exc, "result", None) is not None:
             print(table(exc.result))   # the writing failed, the KPIs were computed
@@ -68,7 +69,7 @@ def cmd_run(args) -> int:
 
 def _print_plan(scenario, overrides, fmu_dir) -> int:
     """The master's plan of the scenario's first run (mrcosim.master.cosim, "The plan"); nothing runs."""
-    from ..cli import UserError
+    from ..errors import UserError
     from .cosim import ConfigurationError
     from .run import prepare
     from .scenario import ScenarioError, load_scenario
@@ -102,7 +103,7 @@ def step_overrides(args) -> list[str]:
 
 
 def cmd_converge(args) -> int:
-    from ..cli import UserError
+    from ..errors import UserError
     from .converge import DEFAULT_STEPS, converge
     from .cosim import ConfigurationError
     from .scenario import ScenarioError
@@ -140,7 +141,7 @@ def cmd_ssd(args) -> int:
     specs = all_specs()
     unknown = sorted(set(args.components) - set(specs))
     if unknown:
-        from ..cli import UserError
+        from ..errors import UserError
         raise UserError(f"unknown component(s) {unknown}; known: {sorted(specs)}")
     system = derive_system(args.name, [specs[n] for n in args.components])
     path = write_ssd(system, args.out)
@@ -167,8 +168,6 @@ def register(sub) -> None:
                    help="override experiment.engine: 'container' runs the same coupling inside fmpy's "
                         "container FMU, same numbers at about a third of the cost per step "
                         "(docs/convergence.md, section 8)")
-    from ..sweep.cli import add_jobs_argument
-    add_jobs_argument(p)
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("converge", help="KPI error of the master vs the monolithic reference, per step and coupling")
     p.add_argument("scenario", help="scenario TOML file (the quarter-car loop)")

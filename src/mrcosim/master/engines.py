@@ -3,7 +3,7 @@
 * ``"master"`` (default): ``mrcosim.master.cosim.CoSimulation``, every FMI call
   of the coupling from Python through the planned ctypes calls.
 * ``"container"``: fmpy's container FMU (Rust) around the run's own FMUs
-  (``mrcosim.exchange.container``), built for the run in a scratch folder
+  (``mrcosim.master.container``), built for the run in a scratch folder
   and stepped with ONE fmi2DoStep per macro step; the container steps the
   FMUs and transfers the connections itself, in the order of the run's
   coupling written into its connection list (``transfer_order``). Jacobi or
@@ -42,7 +42,7 @@ import tempfile
 from ctypes import c_double, c_size_t, c_uint, c_void_p
 from pathlib import Path
 
-from ..exchange.container import ContainerError, transfer_order, write_container
+from .container import ContainerError, transfer_order, write_container
 from .cosim import (_TRUE, ConfigurationError, CoSimulation, CoSimulationError, Slave, _failure, _untyped)
 
 CONTAINER_NAME = "container_fmu"   # the container's instance name (its log messages come under it)

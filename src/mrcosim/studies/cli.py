@@ -11,7 +11,7 @@ import time
 
 
 def _user_error(exc) -> Exception:
-    from ..cli import UserError
+    from ..errors import UserError
     return UserError(str(exc))
 
 

@@ -28,7 +28,7 @@ def add_jobs_argument(p) -> None:
 
 def run_on_engine(scenario, args, fmu_dir, out):
     """``mrcosim run`` through the engine: the Result and the files master.run.run gives (runs.run_parallel)."""
-    from ..cli import UserError
+    from ..errors import UserError
     from .engine import default_workers
     from .runs import run_parallel
     try:
@@ -40,7 +40,7 @@ def run_on_engine(scenario, args, fmu_dir, out):
 
 def _load(loader, path, fmu_dir):
     """A sweep or tune file, validated; what is wrong with it becomes one UserError line."""
-    from ..cli import UserError
+    from ..errors import UserError
     from ..master.cosim import ConfigurationError
     from ..master.ssp import SystemStructureError
     from .definition import SweepError
@@ -75,7 +75,7 @@ def cmd_sweep(args) -> int:
 
 
 def cmd_tune(args) -> int:
-    from ..cli import UserError
+    from ..errors import UserError
     from .definition import SweepError
     from .tune import format_report, load_tune, tune
     spec = _load(load_tune, args.tune, args.fmu_dir)
@@ -95,6 +95,11 @@ def cmd_tune(args) -> int:
 
 
 def register(sub) -> None:
+    # `run --jobs`: the master's run subcommand (registered before this one) gets the engine from here, so
+    # that the master never imports the sweep layer above it
+    run = sub.choices["run"]
+    add_jobs_argument(run)
+    run.set_defaults(run_on_engine=run_on_engine)
     p = sub.add_parser("sweep", help="run a sweep (grid, quasi-random sample, road seeds) on Dask")
     p.add_argument("sweep", help="sweep TOML file (docs/sweeps.md)")
     p.add_argument("--out", help="output folder (default out/sweeps/<sweep file name>)")
