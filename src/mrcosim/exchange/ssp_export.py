@@ -38,6 +38,7 @@ from pathlib import Path
 from lxml import etree
 
 from ..master import ssp
+from ..master.cosim import value_kind
 from ..master.ssp import Parameter, SystemStructureError
 
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
@@ -78,7 +79,8 @@ def _parameters(cosim, comp: str, values: dict) -> list[Parameter]:
     out = []
     for name, value in values.items():
         var = slave.var[name]
-        kind = "Integer" if var.type == "Enumeration" else var.type
+        kind = value_kind(var)
+        kind = "Integer" if kind == "Enumeration" else kind
         if kind not in ("Real", "Integer", "Boolean", "String"):
             raise ExportError(f"{comp}.{name}: type {var.type} cannot be written to an SSP parameter binding")
         out.append(Parameter(name, kind, value, var.unit if kind == "Real" else None))

@@ -160,6 +160,10 @@ def transfer_order(cosim) -> list[tuple]:
     """The container's connection list for the run's coupling (module docstring): one
     (source slave, output name, destination slave, input name) per transfer, in order."""
     coupling = cosim.coupling
+    newer = sorted(n for n, s in cosim.slaves.items() if s.md.fmiVersion != "2.0")
+    if newer:   # the container's modelDescription and configuration are written for FMI 2.0 nested FMUs
+        raise ContainerError(f"the container holds FMI 2.0 FMUs only; {', '.join(newer)} "
+                             f"{'is' if len(newer) == 1 else 'are'} FMI {cosim.slaves[newer[0]].md.fmiVersion}")
     if coupling not in ("jacobi", "sequential-transfer"):
         raise ContainerError(f"coupling '{coupling}' cannot be written into the container; it does "
                              f"'jacobi' or 'sequential-transfer'")

@@ -1,4 +1,11 @@
-"""Fixed-step co-simulation of FMI 2.0 co-simulation FMUs on fmpy.
+"""Fixed-step co-simulation of FMI 2.0 and FMI 3.0 co-simulation FMUs on fmpy.
+
+Every FMU is reached through one small interface (``Fmi2Instance``,
+``Fmi3Instance``: instantiate, setup, enter/exit initialization, get/set by
+value reference, doStep, get/set state, terminate, free, and the ctypes fast
+path of the plan), chosen once per FMU from its fmiVersion; a system may mix
+both versions. FMI 2.0's names (getReal, setReal, doStep) stand for both
+below: for an FMI 3.0 FMU a "Real" is a Float64 and getReal is getFloat64.
 
 Call order (one run):
 
@@ -93,7 +100,7 @@ Nothing is assumed across macro steps, and the observers' reads (between
 propagate and step) are not part of the plan. FMUs only change through their
 own calls, so these rules keep every value bit for bit
 (tests/test_golden.py). The planned calls go through the addresses of fmpy's
-ctypes function pointers (``FMU2Slave._functions``), called without fmpy's
+ctypes function pointers (``FMU2Slave._functions``, ``FMU3Slave._functions``), called without fmpy's
 argument conversion with ctypes arguments made once (``_untyped``): value
 reference and value arrays per call, the instance, the counts; each returned
 status is compared with fmi2Warning, no exception handling per call. FMI calls per macro step for the quarter car
@@ -127,6 +134,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
     fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi2 import calloc, free
+from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
 
 from ..physics.limits import INT32_MAX, INT32_MIN
 from .ssp import SystemStructure
@@ -171,7 +179,7 @@ class Slave:
     md: object = None
     vr: dict = field(default_factory=dict)
     var: dict = field(default_factory=dict)
-    fmu: FMU2Slave | None = None
+    fmu: "Fmi2Instance | Fmi3Instance | None" = None
     unzipdir: str | None = None
     links: list = field(default_factory=list)
     messages: list = field(default_factory=list)
@@ -189,6 +197,9 @@ class Slave:
             raise ConfigurationError(f"component '{self.name}': cannot read {self.path}: {exc}") from None
         if self.md.coSimulation is None:
             raise ConfigurationError(f"component '{self.name}': {self.path} has no co-simulation interface")
+        if self.md.fmiVersion not in _INSTANCES:
+            raise ConfigurationError(f"component '{self.name}': {self.path} is FMI {self.md.fmiVersion}; the master "
+                                     f"runs FMI {' and '.join(_INSTANCES)} co-simulation FMUs")
         self.var = {v.name: v for v in self.md.modelVariables}
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
 
@@ -206,12 +217,9 @@ class Slave:
 
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = True):
         self.unzipdir = str(self.path) if self.path.is_dir() else extract(str(self.path))
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.unzipdir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier, instanceName=self.name)
-        _LOG_ROUTES[self.name] = self
-        self.call("instantiate", None, lambda: self.fmu.instantiate(callbacks=_callbacks(), loggingOn=logging_on))
-        self.call("setupExperiment", start_time,
-                  lambda: self.fmu.setupExperiment(startTime=start_time, stopTime=stop_time))
+        self.fmu = _INSTANCES[self.md.fmiVersion](self, self.unzipdir)
+        self.call("instantiate", None, lambda: self.fmu.instantiate(logging_on))
+        self.call("setupExperiment", start_time, lambda: self.fmu.setupExperiment(start_time, stop_time))
 
     def messages_since(self, mark: int) -> str:
         """The warnings and errors the FMU logged since ``mark`` (a value of ``logged``), oldest first."""
@@ -240,16 +248,19 @@ class Slave:
                 raise ConfigurationError(f"component '{self.name}': '{name}' is an {var.causality}, "
                                          f"not a parameter or input")
             vr = [var.valueReference]
-            kind = var.type
+            kind = value_kind(var)
             if kind == "Real":
                 self.call(f"setReal({name})", time, lambda: self.fmu.setReal(vr, [_real(value, self.name, name)]))
             elif kind in ("Integer", "Enumeration"):
                 self.call(f"setInteger({name})", time,
-                          lambda: self.fmu.setInteger(vr, [_integer(value, self.name, name)]))
+                          lambda: self.fmu.setInteger(vr, [_integer(value, self.name, name)], var.type))
             elif kind == "Boolean":
                 if not isinstance(value, bool):
                     raise ConfigurationError(f"component '{self.name}': '{name}' is Boolean, got {value!r}")
                 self.call(f"setBoolean({name})", time, lambda: self.fmu.setBoolean(vr, [value]))
+            elif kind != "String":
+                raise ConfigurationError(f"component '{self.name}': '{name}' is a {var.type}; the master sets "
+                                         f"Real/Float64, Integer, Enumeration, Boolean and String values")
             else:
                 if not isinstance(value, str):
                     raise ConfigurationError(f"component '{self.name}': '{name}' is a String, got {value!r}")
@@ -259,17 +270,179 @@ class Slave:
         if _LOG_ROUTES.get(self.name) is self:
             _LOG_ROUTES.pop(self.name)
         if self.fmu is not None:
-            for fn in (self.fmu.terminate, self.fmu.freeInstance):
-                try:
-                    fn()
-                except Exception:  # already failed; freeing what can be freed is all that is left
-                    pass
+            self.fmu.close()
             self.fmu = None
         if self.unzipdir is not None and self.unzipdir != str(self.path):
             # fmpy's extract() makes one folder per instance (about 1.1 MB for ours) and never removes it;
             # the FMU's libraries stay mapped, so on Linux the folder can go while they are loaded.
             shutil.rmtree(self.unzipdir, ignore_errors=True)
             self.unzipdir = None
+
+
+def value_kind(var) -> str:
+    """The FMI 2.0 type name of a variable of either version ("Real" for Float64 and Float32, "Integer" for
+    the FMI 3.0 integer types); any other FMI 3.0 type (Binary, Clock) is returned as it is."""
+    return _KINDS.get(var.type, var.type)
+
+
+def integer_range(var) -> tuple[int, int]:
+    """The values an integer or enumeration variable holds without wrapping: 32 bits for an FMI 2.0 Integer
+    and every Enumeration (FMI 3.0 sets those as Int64: 32 bits is the range both versions hold), the
+    type's width for the FMI 3.0 integer types."""
+    return _RANGES.get(var.type, (INT32_MIN, INT32_MAX))
+
+
+_RANGES = {f"{s}Int{n}": ((0, 2 ** n - 1) if s else (-2 ** (n - 1), 2 ** (n - 1) - 1)) for s in ("", "U")
+           for n in (8, 16, 32, 64)}
+_KINDS = {"Float64": "Real", "Float32": "Real", **{f"{s}Int{n}": "Integer" for s in ("", "U") for n in (8, 16, 32, 64)}}
+
+
+class Fmi2Instance:
+    """One FMI 2.0 co-simulation instance (fmpy's FMU2Slave): the master's whole view of an FMU.
+
+    The calls raise fmpy's FMICallException on a status above warning (``Slave.call`` names it); the
+    ``raw_*`` methods give the plan's fast path: a ctypes function without argument conversion and its
+    arguments made once (``_untyped``), whose call returns the status."""
+
+    def __init__(self, slave: Slave, unzipdir: str):
+        md = slave.md
+        self.handle = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
+        self.slave = slave
+        self.component = None   # the instance pointer (c_void_p), once instantiated
+
+    def instantiate(self, logging_on: bool):
+        _LOG_ROUTES[self.slave.name] = self.slave
+        self.handle.instantiate(callbacks=_callbacks(), loggingOn=logging_on)
+        self.component = c_void_p(self.handle.component)
+
+    def setupExperiment(self, start: float, stop: float | None):
+        self.handle.setupExperiment(startTime=start, stopTime=stop)
+
+    def enterInitializationMode(self):
+        self.handle.enterInitializationMode()
+
+    def exitInitializationMode(self):
+        self.handle.exitInitializationMode()
+
+    def getReal(self, vrs) -> list[float]:
+        return self.handle.getReal(vrs)
+
+    def setReal(self, vrs, values):
+        self.handle.setReal(vrs, values)
+
+    def setInteger(self, vrs, values, type_: str = "Integer"):
+        self.handle.setInteger(vrs, values)
+
+    def setBoolean(self, vrs, values):
+        self.handle.setBoolean(vrs, values)
+
+    def setString(self, vrs, values):
+        self.handle.setString(vrs, values)
+
+    def doStep(self, t: float, h: float):
+        self.handle.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+    def getFMUstate(self):
+        return self.handle.getFMUstate()
+
+    def setFMUstate(self, state):
+        self.handle.setFMUstate(state)
+
+    def freeFMUstate(self, state):
+        self.handle.freeFMUstate(state)
+
+    def close(self):
+        """terminate and freeInstance, whatever state the instance is in."""
+        for fn in (self.handle.terminate, self.handle.freeInstance):
+            try:
+                fn()
+            except Exception:  # already failed; freeing what can be freed is all that is left
+                pass
+
+    # the fast path (module docstring, "The plan")
+    def raw_get(self, vrs, values) -> tuple:
+        """(function, arguments) of a getReal of the c_uint array ``vrs`` into the c_double array ``values``."""
+        return _untyped(self.handle, "fmi2GetReal"), (self.component, vrs, c_size_t(len(vrs)), values)
+
+    def raw_set(self, vrs, values) -> tuple:
+        return _untyped(self.handle, "fmi2SetReal"), (self.component, vrs, c_size_t(len(vrs)), values)
+
+    def raw_step(self) -> tuple:
+        """(function, instance, arguments after t and h, flags to check after the call or None)."""
+        return _untyped(self.handle, "fmi2DoStep"), self.component, (_TRUE,), None
+
+
+class Fmi3Instance(Fmi2Instance):
+    """One FMI 3.0 co-simulation instance (fmpy's FMU3Slave), the same interface as ``Fmi2Instance``.
+
+    No event mode, no early return (both are the FMU's options, declined at instantiation);
+    setupExperiment keeps the times for enterInitializationMode, where FMI 3.0 takes them. The log goes
+    to each instance's own callback (FMI 3.0 messages come formatted, with no instance name)."""
+
+    def __init__(self, slave: Slave, unzipdir: str):
+        md = slave.md
+        self.handle = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir,
+                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
+        self.slave = slave
+        self.component = None
+        self._times = (0.0, None)
+        self._flags = (fmi3Boolean(), fmi3Boolean(), fmi3Boolean(), fmi3Float64())
+
+    def instantiate(self, logging_on: bool):
+        slave = self.slave
+
+        def log(env, status, category, message):
+            slave.record_message(status, message.decode("utf-8", "replace") if message else "")
+        self.handle.instantiate(loggingOn=logging_on, logMessage=log)
+        self.component = c_void_p(self.handle.component)
+
+    def setupExperiment(self, start: float, stop: float | None):
+        self._times = (start, stop)
+
+    def enterInitializationMode(self):
+        start, stop = self._times
+        self.handle.enterInitializationMode(startTime=start, stopTime=stop)
+
+    def getReal(self, vrs) -> list[float]:
+        return self.handle.getFloat64(vrs)
+
+    def setReal(self, vrs, values):
+        self.handle.setFloat64(vrs, values)
+
+    def setInteger(self, vrs, values, type_: str = "Int32"):
+        # FMI 3.0 sets an Enumeration as Int64, every other integer through its own type's function
+        getattr(self.handle, "setInt64" if type_ == "Enumeration" else f"set{type_}")(vrs, values)
+
+    def doStep(self, t: float, h: float):
+        if self.handle.doStep(t, h)[1]:
+            raise FMICallException(function="fmi3DoStep", status=_TERMINATED)
+
+    def getFMUstate(self):
+        return self.handle.getFMUState()
+
+    def setFMUstate(self, state):
+        self.handle.setFMUState(state)
+
+    def freeFMUstate(self, state):
+        self.handle.freeFMUState(state)
+
+    def raw_get(self, vrs, values) -> tuple:
+        n = c_size_t(len(vrs))
+        return _untyped(self.handle, "fmi3GetFloat64"), (self.component, vrs, n, values, n)
+
+    def raw_set(self, vrs, values) -> tuple:
+        n = c_size_t(len(vrs))
+        return _untyped(self.handle, "fmi3SetFloat64"), (self.component, vrs, n, values, n)
+
+    def raw_step(self) -> tuple:
+        event, terminate, early, last = self._flags
+        return (_untyped(self.handle, "fmi3DoStep"), self.component,
+                (_TRUE3, byref(event), byref(terminate), byref(early), byref(last)), terminate)
+
+
+_INSTANCES = {"2.0": Fmi2Instance, "3.0": Fmi3Instance}
+_TERMINATED = 3   # a doStep whose FMU asks to terminate the simulation stops the run as an error would
 
 
 # fmpy's logger proxy formats messages in C and keeps ONE logger per process, so
@@ -437,10 +610,14 @@ class CoSimulation:
                 raise ConfigurationError(f"{what}: {src.name}.{out.name} is an {out.causality}, not an output")
             if inp.causality != "input":
                 raise ConfigurationError(f"{what}: {dst.name}.{inp.name} is an {inp.causality}, not an input")
-            if out.type != inp.type:
+            if value_kind(out) != value_kind(inp):
                 raise ConfigurationError(f"{what}: type {out.type} cannot feed type {inp.type}")
-            if out.type != "Real":
-                raise ConfigurationError(f"{what}: only Real connections are supported, got {out.type}")
+            if out.type not in ("Real", "Float64") or inp.type not in ("Real", "Float64"):
+                raise ConfigurationError(f"{what}: only Real (FMI 3.0: Float64) connections are supported, "
+                                         f"got {out.type} -> {inp.type}")
+            if getattr(out, "dimensions", None) or getattr(inp, "dimensions", None):
+                raise ConfigurationError(f"{what}: {src.name}.{out.name} or {dst.name}.{inp.name} is an array; "
+                                         f"the master connects scalars only")
             factor, offset = conn.factor, conn.offset
             if (out.unit or None) != (inp.unit or None) and factor is None:
                 raise ConfigurationError(f"{what}: unit '{out.unit}' does not match '{inp.unit}' and no "
@@ -575,20 +752,22 @@ class CoSimulation:
     def _execute(self, calls):
         """Run planned calls; a status above warning (discard, error, fatal, pending) stops the run."""
         t = self.time
-        for code, fn, component, vrs, n, values, fills, slave, call in calls:
+        for code, fn, component, args, n, values, fills, slave, call in calls:
             mark = slave.logged
             if code == _GET:
-                status = fn(component, vrs, n, values)
+                status = fn(*args)
             elif code == _SET:
                 for j, source, i, factor, offset in fills:
                     value = source[i] if factor is None else source[i] * factor + offset
                     if not _isfinite(value):
                         raise self._non_finite(call, j, value)
                     values[j] = value
-                status = fn(component, vrs, n, values)
+                status = fn(*args)
             else:
                 dt = values if values is not None else self._clock(self.steps_done + n) - t
-                status = fn(component, c_double(t), c_double(dt), _TRUE)
+                status = fn(component, c_double(t), c_double(dt), *args)
+                if fills is not None and fills.value:   # FMI 3.0 terminateSimulation
+                    status = max(status, _TERMINATED)
             if status > 1:
                 raise _failure(slave, call.kind, status, self.time, mark)
 
@@ -642,8 +821,7 @@ class CoSimulation:
         value references, count, values, the Slave whose log explains a failure)."""
         slave = self.slaves[component]
         n = len(names)
-        return (_untyped(slave.fmu, "fmi2GetReal"), c_void_p(slave.fmu.component),
-                (c_uint * n)(*(slave.vr[name] for name in names)), c_size_t(n), values, slave)
+        return (*slave.fmu.raw_get((c_uint * n)(*(slave.vr[name] for name in names)), values), slave)
 
     def get(self, component: str, names: list[str]) -> list[float]:
         slave = self.slaves[component]
@@ -910,15 +1088,17 @@ def _plan(cosim: "CoSimulation") -> Schedule:
 
 _UNTYPED = CFUNCTYPE(c_int)   # an FMI function without argtypes: called with ready-made ctypes arguments
 _TRUE = c_int(1)              # noSetFMUStatePriorToCurrentPoint
+_TRUE3 = fmi3Boolean(True)    # the same, FMI 3.0 (a C bool)
 
 
-def _untyped(fmu: FMU2Slave, name: str):
+def _untyped(fmu, name: str):
     """fmpy's function pointer ``name`` of ``fmu``, without fmpy's argtypes.
 
     Every argument is then passed as the ctypes object it already is (value-reference and value
     arrays, the instance as c_void_p, the count as c_size_t, times as c_double), so no argument is
     converted per call: half the cost of a call on a native FMU (measured 2 us of 4 us for a
-    getReal of three values). The arguments' C types are exactly the FMI 2.0 prototypes'."""
+    getReal of three values). The arguments' C types are exactly the FMI prototypes' (``Fmi2Instance``,
+    ``Fmi3Instance``)."""
     return _UNTYPED(cast(fmu._functions[name], c_void_p).value)
 
 
@@ -937,19 +1117,19 @@ def _bind(phase, cosim: "CoSimulation") -> tuple:
                 values = (c_double * n)()
                 for i, slot in enumerate(call.slots):
                     where[id(slot)] = (values, i)
-                out.append((_GET, _untyped(fmu, "fmi2GetReal"), c_void_p(fmu.component),
-                            (c_uint * n)(*(s.vr for s in call.slots)), c_size_t(n), values, None, call.slave, call))
+                fn, args = fmu.raw_get((c_uint * n)(*(s.vr for s in call.slots)), values)
+                out.append((_GET, fn, None, args, n, values, None, call.slave, call))
             elif call.kind == "setReal":
                 n = len(call.inputs)
                 fills = tuple((j, *where[id(slot)], *((None, None) if tr is None else tr))
                               for j, (vr, name, slot, tr) in enumerate(call.inputs))
-                out.append((_SET, _untyped(fmu, "fmi2SetReal"), c_void_p(fmu.component),
-                            (c_uint * n)(*(vr for vr, *_ in call.inputs)), c_size_t(n), (c_double * n)(), fills,
-                            call.slave, call))
+                values = (c_double * n)()
+                fn, args = fmu.raw_set((c_uint * n)(*(vr for vr, *_ in call.inputs)), values)
+                out.append((_SET, fn, None, args, n, values, fills, call.slave, call))
             else:
                 dt = None if cosim.coupling == "jacobi-transfer" else cosim.step_size * call.multiple
-                out.append((_STEP, _untyped(fmu, "fmi2DoStep"), c_void_p(fmu.component), None, call.multiple, dt,
-                            None, call.slave, call))
+                fn, component, tail, terminated = fmu.raw_step()
+                out.append((_STEP, fn, component, tail, call.multiple, dt, terminated, call.slave, call))
         bound.append(tuple(out))
     return tuple(bound)
 
@@ -1007,9 +1187,9 @@ class Recorder:
             return
         if self._bound_to is not cosim:   # not started for this run: start with room to grow
             self.start(cosim, 0)
-        for fn, component, vrs, n, values, slave in self._calls:
+        for fn, args, slave in self._calls:
             mark = slave.logged
-            status = fn(component, vrs, n, values)
+            status = fn(*args)
             if status > 1:
                 raise _failure(slave, "getReal", status, cosim.time, mark)
         i = self.count

@@ -39,11 +39,11 @@ from __future__ import annotations
 import math
 import shutil
 import tempfile
-from ctypes import c_double, c_size_t, c_uint, c_void_p
+from ctypes import c_double, c_uint
 from pathlib import Path
 
 from .container import ContainerError, transfer_order, write_container
-from .cosim import (_TRUE, ConfigurationError, CoSimulation, CoSimulationError, Slave, _failure, _untyped)
+from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Slave, _failure
 
 CONTAINER_NAME = "container_fmu"   # the container's instance name (its log messages come under it)
 
@@ -115,8 +115,8 @@ class ContainerRun:
                         raise CoSimulationError(f"non-finite value {value!r} for input {dst.name}.{inp} from "
                                                 f"{src.name} at t = {self.time:.9g} s", dst.name, self.time)
                     slave.call("setReal", self.time, lambda: slave.fmu.setReal(target, [value]))
-            fmu = slave.fmu
-            self._step = (_untyped(fmu, "fmi2DoStep"), c_void_p(fmu.component), c_double(cosim.step_size))
+            do_step, component, tail, _ = slave.fmu.raw_step()   # the container is FMI 2.0: no flags
+            self._step = (do_step, component, c_double(cosim.step_size), tail)
         except Exception:
             self.terminate()
             raise
@@ -126,9 +126,9 @@ class ContainerRun:
         consistent at t_k."""
 
     def step(self):
-        do_step, component, h = self._step
+        do_step, component, h, tail = self._step
         mark = self.container.logged
-        status = do_step(component, c_double(self.time), h, _TRUE)
+        status = do_step(component, c_double(self.time), h, *tail)
         if status > 1:
             raise _failure(self.container, "doStep", status, self.time, mark)
         self.steps_done += 1
@@ -137,8 +137,8 @@ class ContainerRun:
     def reader(self, component: str, names: list[str], values) -> tuple:
         slave = self.container
         n = len(names)
-        return (_untyped(slave.fmu, "fmi2GetReal"), c_void_p(slave.fmu.component),
-                (c_uint * n)(*(slave.vr[f"{component}.{name}"] for name in names)), c_size_t(n), values, slave)
+        return (*slave.fmu.raw_get((c_uint * n)(*(slave.vr[f"{component}.{name}"] for name in names)), values),
+                slave)
 
     def get(self, component: str, names: list[str]) -> list[float]:
         slave = self.container

@@ -30,8 +30,7 @@ import numpy as np
 
 from .. import metrics
 from ..build import DEFAULT_OUT, all_specs, build_all
-from ..physics.limits import INT32_MAX, INT32_MIN
-from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
+from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, integer_range, run_loop, value_kind
 from .engines import ContainerRun
 from .bindings import beneath, parameter_bindings
 from .plausibility import checked_recorder
@@ -129,7 +128,7 @@ def resolve_parameters(cosim: CoSimulation, case_params: dict[str, dict[str, Val
             if var.causality not in ("parameter", "input"):
                 raise ConfigurationError(f"case '{case}': {val.origin}: {comp}.{name} is an {var.causality}; "
                                          f"only parameters and inputs take values")
-            if val.unit is not None and var.type == "Real" and val.unit != (var.unit or "1"):
+            if val.unit is not None and value_kind(var) == "Real" and val.unit != (var.unit or "1"):
                 raise ConfigurationError(f"case '{case}': {val.origin}: unit '{val.unit}' given, but "
                                          f"{comp}.{name} is in '{var.unit}' (no conversion is applied)")
             _check_type(val, var, f"case '{case}': {val.origin}: {comp}.{name}")
@@ -144,19 +143,24 @@ def resolve_parameters(cosim: CoSimulation, case_params: dict[str, dict[str, Val
 def _check_type(val: Value, var, what: str) -> None:
     """The value fits the FMU variable's type (checked before anything runs)."""
     value = val.value
-    if var.type == "Real":
+    kind = value_kind(var)
+    if kind == "Real":
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    elif var.type in ("Integer", "Enumeration"):
+    elif kind in ("Integer", "Enumeration"):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and float(value).is_integer()
-    elif var.type == "Boolean":
+    elif kind == "Boolean":
         ok = isinstance(value, bool)
+    elif kind != "String":
+        raise ConfigurationError(f"{what} is a {var.type}: the master sets no value of that type")
     else:
         ok = isinstance(value, str)
     if not ok:
         raise ConfigurationError(f"{what} is {var.type}, got {value!r}")
-    if var.type in ("Integer", "Enumeration") and not INT32_MIN <= value <= INT32_MAX:
-        raise ConfigurationError(f"{what} is an FMI Integer (32-bit): {value!r} is outside "
-                                 f"[{INT32_MIN}, {INT32_MAX}] and would wrap")
+    if kind in ("Integer", "Enumeration"):
+        low, high = integer_range(var)
+        if not low <= value <= high:
+            width = "Integer (32-bit)" if var.type in ("Integer", "Enumeration") else var.type
+            raise ConfigurationError(f"{what} is an FMI {width}: {value!r} is outside [{low}, {high}] and would wrap")
 
 
 def _vehicle_constants(cosim: CoSimulation, params: dict) -> tuple[float, float]:
