@@ -11,6 +11,7 @@ evidence that the guard, not a softer check, makes the difference.
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 import zipfile
@@ -121,7 +122,8 @@ def test_validate_command_prints_the_table_writes_json_and_passes(fmu_dir, tmp_p
                  "--cross-check-dir", str(tmp_path / "tree")])
     out = capsys.readouterr().out
     assert code == 0, out
-    assert f"{2 * len(CHECKS)} passed, 0 failed" in out
+    counts = re.search(rf"(\d+) passed, 0 failed, (\d+) skipped \(2 FMUs x {len(CHECKS)} checks\)", out)
+    assert counts and int(counts[1]) + int(counts[2]) == 2 * len(CHECKS), out
     assert "known limitation" not in out
     data = json.loads(report_file.read_text(encoding="utf-8"))
     assert data["passed"] is True and sorted(data["fmus"]) == ["Damper", "Road"]
@@ -136,7 +138,8 @@ def test_validate_command_fails_on_the_bare_pythonfmu_binary(fmu_dir, tmp_path, 
                  "--cross-check-dir", str(tmp_path / "tree")])
     out = capsys.readouterr().out
     assert code == 1
-    assert f"{len(CHECKS) - 4} passed, 4 failed" in out and "known limitation" in out
+    counts = re.search(r"(\d+) passed, 4 failed, (\d+) skipped", out)
+    assert counts and int(counts[1]) + int(counts[2]) == len(CHECKS) - 4 and "known limitation" in out
     data = json.loads((tmp_path / "report.json").read_text(encoding="utf-8"))
     # and the C host (RTLD_LOCAL) cannot load Python's extension modules: the guard's constructor
     # is what re-opens libpython with RTLD_GLOBAL

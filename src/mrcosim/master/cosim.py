@@ -217,7 +217,7 @@ class Slave:
 
     def instantiate(self, start_time: float, stop_time: float, logging_on: bool = True):
         self.unzipdir = str(self.path) if self.path.is_dir() else extract(str(self.path))
-        self.fmu = _INSTANCES[self.md.fmiVersion](self, self.unzipdir)
+        self.fmu = fmu_instance(self, self.unzipdir)
         self.call("instantiate", None, lambda: self.fmu.instantiate(logging_on))
         self.call("setupExperiment", start_time, lambda: self.fmu.setupExperiment(start_time, stop_time))
 
@@ -304,9 +304,9 @@ class Fmi2Instance:
     ``raw_*`` methods give the plan's fast path: a ctypes function without argument conversion and its
     arguments made once (``_untyped``), whose call returns the status."""
 
-    def __init__(self, slave: Slave, unzipdir: str):
+    def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
         md = slave.md
-        self.handle = FMU2Slave(guid=md.guid, unzipDirectory=unzipdir,
+        self.handle = FMU2Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
         self.slave = slave
         self.component = None   # the instance pointer (c_void_p), once instantiated
@@ -352,9 +352,18 @@ class Fmi2Instance:
     def freeFMUstate(self, state):
         self.handle.freeFMUstate(state)
 
+    def reset(self):
+        self.handle.reset()
+
+    def terminate(self):
+        self.handle.terminate()
+
+    def freeInstance(self):
+        self.handle.freeInstance()
+
     def close(self):
         """terminate and freeInstance, whatever state the instance is in."""
-        for fn in (self.handle.terminate, self.handle.freeInstance):
+        for fn in (self.terminate, self.freeInstance):
             try:
                 fn()
             except Exception:  # already failed; freeing what can be freed is all that is left
@@ -380,9 +389,9 @@ class Fmi3Instance(Fmi2Instance):
     setupExperiment keeps the times for enterInitializationMode, where FMI 3.0 takes them. The log goes
     to each instance's own callback (FMI 3.0 messages come formatted, with no instance name)."""
 
-    def __init__(self, slave: Slave, unzipdir: str):
+    def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
         md = slave.md
-        self.handle = FMU3Slave(guid=md.guid, unzipDirectory=unzipdir,
+        self.handle = FMU3Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
                                 modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
         self.slave = slave
         self.component = None
@@ -442,6 +451,12 @@ class Fmi3Instance(Fmi2Instance):
 
 
 _INSTANCES = {"2.0": Fmi2Instance, "3.0": Fmi3Instance}
+
+
+def fmu_instance(slave: Slave, unzipdir: str, guid: str | None = None) -> Fmi2Instance:
+    """The interface to one instance of ``slave``'s FMU (version from its model description), not yet
+    instantiated; ``guid``: instantiate with this GUID/instantiation token instead of the FMU's."""
+    return _INSTANCES[slave.md.fmiVersion](slave, unzipdir, guid)
 _TERMINATED = 3   # a doStep whose FMU asks to terminate the simulation stops the run as an error would
 
 
