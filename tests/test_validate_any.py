@@ -34,7 +34,8 @@ SKIP_REASONS = {
     "reference-cs": r"no reference: .* holds no scalar numeric output|no co-simulation interface",
     "reference-me": r"no reference: .* holds no scalar numeric output|no model exchange interface",
     "dependencies": r"no Real inputs or no Real outputs to perturb",
-    "state-restore": r"canGetAndSetFMUstate is false",
+    "state-restore": r"canGetAndSetFMUstate is false|no Real outputs to compare",
+    "finite-outputs": r"no Real outputs",
 }
 SCHEDULED_ONLY = {"3.0/Clocks.fmu"}   # Scheduled Execution only: nothing after the schema applies
 # Defects of the corpus as built here, each failing the check named for it (the evidence it gives).

@@ -82,16 +82,19 @@ an FMI 3.0 FMU, getReal its getFloat64):
     is not the modelDescription's it returns NULL, with a log message.
 ``finite-outputs``
     every Real output is finite at initialization and over 50 steps of the
-    FMU's DefaultExperiment stepSize (1 ms where it gives none).
+    FMU's DefaultExperiment stepSize (1 ms where it gives none), no further
+    than a step short of its stopTime, and up to where the FMU ends the run
+    itself (FMI 2.0 discard, FMI 3.0 terminateSimulation: Stair does).
 ``dependencies``
     ModelStructure does not lie: after initialization, each Real input in
     turn +1 (no step in between); an output that moves must list that input
     in its declared dependencies (an output without a dependencies attribute
     may depend on every input). Skipped without Real inputs or outputs.
 ``state-restore``
-    where canGetAndSetFMUstate: fmi2GetFMUstate half way through 50 steps,
-    25 more steps with the inputs +1, fmi2SetFMUstate: the outputs are those
-    at the saved point and the same 25 steps repeat bit for bit.
+    where canGetAndSetFMUstate and there are Real outputs: over the steps of
+    finite-outputs, fmi2GetFMUstate half way, the other half with the inputs
+    +1, fmi2SetFMUstate: the outputs are those at the saved point and the
+    same steps repeat bit for bit.
 
 Our FMUs pass these through the FMI 2.0 guard in front of the pythonfmu
 binary (``native/fmi2_guard.c``, built by ``mrcosim.build``): it keeps the
@@ -189,11 +192,16 @@ class Report:
         return all(f.ok for f in self.fmus)
 
     def as_dict(self) -> dict:
-        failed = [(f.name, c.name) for f in self.fmus for c in f.checks if not c.ok]
+        failed = [(key, c.name) for key, f in zip(self.keys(), self.fmus) for c in f.checks if not c.ok]
         return {"passed": self.ok, "checks": list(CHECKS), "cross_check_tree": self.tree,
                 "failed": [f"{f}:{c}" for f, c in failed],
-                "fmus": {f.name: {"path": f.path, "passed": f.ok, "checks": [asdict(c) for c in f.checks]}
-                         for f in self.fmus}}
+                "fmus": {key: {"path": f.path, "passed": f.ok, "checks": [asdict(c) for c in f.checks]}
+                         for key, f in zip(self.keys(), self.fmus)}}
+
+    def keys(self) -> list[str]:
+        """Each FMU's name, with its path where two FMUs share a name (Dahlquist 2.0 and 3.0)."""
+        names = [f.name for f in self.fmus]
+        return [f.name if names.count(f.name) == 1 else f"{f.name} ({f.path})" for f in self.fmus]
 
 
 # ------------------------------------------------------------------ shared checks (also used by tests/)
@@ -416,7 +424,7 @@ def _robustness_main(fmu_path: str, only=None) -> int:
     from fmpy import extract, read_model_description
     from fmpy.fmi1 import FMICallException
 
-    from ..master.cosim import Slave, fmu_instance
+    from ..master.cosim import FmuTerminated, Slave, fmu_instance
 
     md = read_model_description(fmu_path)
     unzipdir = extract(fmu_path)
@@ -434,6 +442,7 @@ def _robustness_main(fmu_path: str, only=None) -> int:
     slaves: dict[str, Slave] = {}
 
     def emit(name, ok, detail, limitation=None, skipped=False):
+        detail = f"skipped: {detail}" if skipped else detail
         print(json.dumps({"name": name, "ok": bool(ok), "detail": detail, "limitation": limitation,
                           "skipped": skipped}), flush=True)
 
@@ -480,7 +489,26 @@ def _robustness_main(fmu_path: str, only=None) -> int:
         return fmu.getReal([v.valueReference for v in outputs])
 
     # the FMU's own communication step where it gives one (its model may not move in 1 ms steps)
-    own_step = float((md.defaultExperiment.stepSize if md.defaultExperiment is not None else None) or ROBUST_STEP)
+    exp = md.defaultExperiment
+    own_step = float((exp.stepSize if exp is not None else None) or ROBUST_STEP)
+    # and no further than its DefaultExperiment's stop time (Stair refuses to step past it), a step short of it
+    span = float(exp.stopTime) - float(exp.startTime or 0.0) if exp is not None and exp.stopTime else math.inf
+    own_steps = max(2, min(ROBUST_STEPS, math.floor(span / own_step) - 1 if math.isfinite(span) else ROBUST_STEPS))
+
+    def steps(fmu, ks, **kw):
+        """step() over ks, up to where the FMU ends the run (FMI 3.0 terminateSimulation, FMI 2.0 discard:
+        Stair stops counting); the rows of the steps done."""
+        rows = []
+        for k in ks:
+            try:
+                rows.append(step(fmu, k, **kw))
+            except FmuTerminated:
+                break
+            except FMICallException as exc:
+                if exc.status == 2 and prefix == "fmi2":
+                    break
+                raise
+        return rows
 
     def expect_error(call, who):
         """(ok, detail) of a call the standard answers with an error status and a log message."""
@@ -596,16 +624,20 @@ def _robustness_main(fmu_path: str, only=None) -> int:
 
     # every Real output is finite over the robustness run
     def check_finite_outputs():
+        if not outputs:
+            emit("finite-outputs", True, "no Real outputs", skipped=True)
+            return
         fmu = instance("finite")
         start(fmu)
         first = fmu.getReal([v.valueReference for v in outputs])
-        rows = [first] + [step(fmu, k, h=own_step) for k in range(ROBUST_STEPS)]
+        rows = [first] + steps(fmu, range(own_steps), h=own_step)
         fmu.terminate()
         fmu.freeInstance()
         bad = sorted({outputs[j].name for row in rows for j, x in enumerate(row) if not math.isfinite(x)})
         emit("finite-outputs", not bad, (f"non-finite {', '.join(bad)}" if bad else
                                          f"{len(outputs)} Real output(s) finite") +
-             f" over {ROBUST_STEPS} steps of {own_step:g} s")
+             f" over {len(rows) - 1} steps of {own_step:g} s" +
+             (f" (the FMU ended the run there; {own_steps} asked)" if len(rows) - 1 < own_steps else ""))
 
     # an output that moves with an input must declare it (ModelStructure)
     def check_dependencies():
@@ -638,23 +670,25 @@ def _robustness_main(fmu_path: str, only=None) -> int:
         if not md.coSimulation.canGetAndSetFMUstate:
             emit("state-restore", True, "canGetAndSetFMUstate is false", skipped=True)
             return
+        if not outputs:
+            emit("state-restore", True, "no Real outputs to compare", skipped=True)
+            return
         fmu = instance("state")
         start(fmu)
-        half = ROBUST_STEPS // 2
-        for k in range(half):
-            step(fmu, k, h=own_step)
+        half = own_steps // 2
+        steps(fmu, range(half), h=own_step)
         vrs = [v.valueReference for v in outputs]
         saved, at_save = fmu.getFMUstate(), fmu.getReal(vrs)
-        run1 = [step(fmu, k, shift=1.0, h=own_step) for k in range(half, ROBUST_STEPS)]
+        run1 = steps(fmu, range(half, own_steps), shift=1.0, h=own_step)
         fmu.setFMUstate(saved)
         restored = fmu.getReal(vrs)
-        run2 = [step(fmu, k, shift=1.0, h=own_step) for k in range(half, ROBUST_STEPS)]
+        run2 = steps(fmu, range(half, own_steps), shift=1.0, h=own_step)
         fmu.freeFMUstate(saved)
         fmu.terminate()
         fmu.freeInstance()
         ok = restored == at_save and run1 == run2
         emit("state-restore", ok, f"outputs after {prefix}SetFMUState {'equal' if restored == at_save else 'DIFFER FROM'}"
-                                  f" those at {prefix}GetFMUState; the {ROBUST_STEPS - half} steps of {own_step:g} s after it "
+                                  f" those at {prefix}GetFMUState; the {len(run1)} steps of {own_step:g} s after it "
                                   f"{'repeat' if run1 == run2 else 'do NOT repeat'} bit for bit")
     checks = {"dostep-before-init": check_dostep_before_init, "getreal-bad-vr": check_getreal_bad_vr,
               "two-instances": check_two_instances, "reset-rerun": check_reset_rerun,

@@ -425,7 +425,7 @@ class Fmi3Instance(Fmi2Instance):
 
     def doStep(self, t: float, h: float):
         if self.handle.doStep(t, h)[1]:
-            raise FMICallException(function="fmi3DoStep", status=_TERMINATED)
+            raise FmuTerminated(function="fmi3DoStep", status=_TERMINATED)
 
     def getFMUstate(self):
         return self.handle.getFMUState()
@@ -451,6 +451,10 @@ class Fmi3Instance(Fmi2Instance):
 
 
 _INSTANCES = {"2.0": Fmi2Instance, "3.0": Fmi3Instance}
+
+
+class FmuTerminated(FMICallException):
+    """An FMI 3.0 doStep that set terminateSimulation: the FMU ends the run (to the master, an error)."""
 
 
 def fmu_instance(slave: Slave, unzipdir: str, guid: str | None = None) -> Fmi2Instance:
