@@ -687,8 +687,9 @@ def _robustness_main(fmu_path: str, only=None) -> int:
         fmu.terminate()
         fmu.freeInstance()
         ok = restored == at_save and run1 == run2
-        emit("state-restore", ok, f"outputs after {prefix}SetFMUState {'equal' if restored == at_save else 'DIFFER FROM'}"
-                                  f" those at {prefix}GetFMUState; the {len(run1)} steps of {own_step:g} s after it "
+        same = "equal" if restored == at_save else "DIFFER FROM"
+        emit("state-restore", ok, f"outputs after {prefix}SetFMUState {same} those at {prefix}GetFMUState; the "
+                                  f"{len(run1)} steps of {own_step:g} s after it "
                                   f"{'repeat' if run1 == run2 else 'do NOT repeat'} bit for bit")
     checks = {"dostep-before-init": check_dostep_before_init, "getreal-bad-vr": check_getreal_bad_vr,
               "two-instances": check_two_instances, "reset-rerun": check_reset_rerun,
@@ -908,8 +909,9 @@ def check_fmu(fmu: Path, *, fmus_dir: Path, tree: Path, host: Path | None, workd
         return report
 
     if not interfaces(md):
-        report.checks += [_skip(name, "the FMU declares neither co-simulation nor model exchange (a Scheduled "
-                                      "Execution interface is not checked here)") for name in CHECKS[len(report.checks):]]
+        why = "the FMU declares neither co-simulation nor model exchange (a Scheduled Execution interface is not " \
+              "checked here)"
+        report.checks += [_skip(name, why) for name in CHECKS[len(report.checks):]]
         return report
 
     def binaries():
