@@ -40,7 +40,8 @@ fmusim and the FMU Compliance Checker):
     generated ``ReadMe.txt`` are laid out as
     ``<dir>/fmus/2.0/cs/linux64/mrcosim/<version>/<Model>/`` (default dir
     ``build/cross-check``) and ``fmpy.cross_check.validate_vendor_repo.
-    validate_test_fmu`` finds no problem.
+    validate_test_fmu`` finds no problem. FMI 2.0 CS only: an FMU of ours in
+    FMI 3.0 is skipped (its reference results go in its ``extra/``).
 ``reference-cs``, ``reference-me``
     fmpy simulates the FMU through that interface and the result passes fmpy's
     cross-check band test (``validate_result``) against a reference: the FMU's
@@ -943,6 +944,10 @@ def check_fmu(fmu: Path, *, fmus_dir: Path, tree: Path, host: Path | None, workd
             add(_skip("cross-check-tree", f"not an mrcosim FMU (generationTool {md.generationTool!r}); the "
                                           f"cross-check tree holds the project's FMUs only"))
             return
+        if md.fmiVersion != "2.0" or md.coSimulation is None:   # the tree's layout here: fmus/2.0/cs/linux64
+            add(_skip("cross-check-tree", f"the cross-check tree written here is FMI 2.0 co-simulation; this is FMI "
+                                          f"{md.fmiVersion}"))
+            return
         model_dir, missing = write_tree_entry(fmu, fmus_dir, tree)
         problems = missing + tree_problems(model_dir)
         add(Check("cross-check-tree", not problems, "; ".join(problems) or f"{model_dir} passes validate_test_fmu"))
@@ -962,7 +967,7 @@ def check_fmu(fmu: Path, *, fmus_dir: Path, tree: Path, host: Path | None, workd
                 return
             add(Check(name, not problems, "; ".join(problems) or f"fmpy ({kind.upper()}) reproduces the FMU's "
                                                                   f"{own[0]}; largest scaled error {worst:.3g}"))
-        elif ours and kind == "cs":
+        elif ours and kind == "cs" and md.fmiVersion == "2.0":
             if model_dir is None:
                 raise RuntimeError("no cross-check folder")
             worst, problems = reproduce(model_dir)
