@@ -200,3 +200,14 @@ def test_the_suite_over_the_broken_set(broken, tmp_path, tree):
     assert not report.check(check).ok, f"{defect}: {check}: {report.check(check).detail}"
     assert not report.ok
     (tmp_path / "report.json").write_text(json.dumps(compliance.Report([report], str(tree)).as_dict()))
+
+
+def test_the_json_report_keeps_fmus_that_share_a_name_apart():
+    """Dahlquist 2.0 and 3.0 are both 'Dahlquist': keyed by path where names collide, so neither is lost."""
+    fmus = [compliance.FmuReport("Dahlquist", "2.0/Dahlquist.fmu", [compliance.Check("schema", True)]),
+            compliance.FmuReport("Dahlquist", "3.0/Dahlquist.fmu", [compliance.Check("schema", False)]),
+            compliance.FmuReport("Stair", "3.0/Stair.fmu", [compliance._skip("schema", "why")])]
+    data = compliance.Report(fmus, "tree").as_dict()
+    assert list(data["fmus"]) == ["Dahlquist (2.0/Dahlquist.fmu)", "Dahlquist (3.0/Dahlquist.fmu)", "Stair"]
+    assert data["failed"] == ["Dahlquist (3.0/Dahlquist.fmu):schema"]
+    assert data["fmus"]["Stair"]["checks"][0]["skipped"] is True and data["fmus"]["Stair"]["passed"] is True
