@@ -288,6 +288,13 @@ def peak(x, name: str = "x") -> float:
     return float(np.max(np.abs(a)))
 
 
+KPI_NAMES = ("rms_body_acceleration", "rms_body_acceleration_wk", "peak_body_acceleration",
+             "rms_suspension_deflection", "peak_suspension_deflection", "rms_tyre_deflection",
+             "peak_tyre_deflection", "rms_dynamic_tyre_load", "rms_dynamic_tyre_load_relative",
+             "peak_dynamic_tyre_load")
+_TYRE_LOAD = ("rms_dynamic_tyre_load", "peak_dynamic_tyre_load", "rms_dynamic_tyre_load_relative")
+
+
 def kpis(time, signals: Mapping[str, object], *, warmup: float, kt: float,
          static_load: float, dt_rtol: float = 1e-6) -> dict[str, float]:
     """Comfort and road-holding KPIs of a quarter-car run, SI units.
@@ -309,7 +316,60 @@ def kpis(time, signals: Mapping[str, object], *, warmup: float, kt: float,
     peak_suspension_deflection, rms_tyre_deflection, peak_tyre_deflection (m);
     rms_dynamic_tyre_load, peak_dynamic_tyre_load (N, kt * tyre deflection);
     rms_dynamic_tyre_load_relative (rms_dynamic_tyre_load / static_load, 1).
+    ValueError (the first reason of ``kpi_values``) if any of them cannot be
+    computed or is not finite.
     """
+    values, failures = kpi_values(time, signals, warmup=warmup, kt=kt, static_load=static_load, dt_rtol=dt_rtol)
+    if failures:
+        raise ValueError(next(iter(failures.values())))
+    return values
+
+
+def kpi_values(time, signals: Mapping[str, object], *, warmup: float, kt: float,
+               static_load: float, dt_rtol: float = 1e-6) -> tuple[dict[str, float], dict[str, str]]:
+    """``kpis`` without raising: (the KPIs that could be computed, {KPI: why it could not}).
+
+    Bad signals or warm-up fail every KPI; a bad kt only the three tyre-load KPIs, a bad static_load
+    only rms_dynamic_tyre_load_relative; a KPI that comes out inf or NaN fails with its value. A run
+    that finished keeps what could be computed (master.run), instead of losing everything to one
+    unusable parameter (a body mass of 1e308 kg gives an infinite static load, say)."""
+    try:
+        acc, acc_wk, defl, tyre = _kpi_signals(time, signals, warmup, dt_rtol)
+    except ValueError as exc:
+        return {}, dict.fromkeys(KPI_NAMES, str(exc))
+    rms_tyre = rms(tyre, "tyre_deflection")
+    peak_tyre = peak(tyre, "tyre_deflection")
+    values = {
+        "rms_body_acceleration": rms(acc, "body_acceleration"),
+        "rms_body_acceleration_wk": rms(acc_wk, "body_acceleration"),
+        "peak_body_acceleration": peak(acc, "body_acceleration"),
+        "rms_suspension_deflection": rms(defl, "suspension_deflection"),
+        "peak_suspension_deflection": peak(defl, "suspension_deflection"),
+        "rms_tyre_deflection": rms_tyre,
+        "peak_tyre_deflection": peak_tyre,
+    }
+    failures = {}
+    try:
+        kt = _positive(kt, "kt", "N/m")
+    except ValueError as exc:
+        failures.update(dict.fromkeys(_TYRE_LOAD, str(exc)))
+    else:
+        values["rms_dynamic_tyre_load"] = kt * rms_tyre
+        values["peak_dynamic_tyre_load"] = kt * peak_tyre
+        try:
+            values["rms_dynamic_tyre_load_relative"] = kt * rms_tyre / _positive(static_load, "static_load", "N")
+        except ValueError as exc:
+            failures["rms_dynamic_tyre_load_relative"] = str(exc)
+    for name, value in list(values.items()):
+        if not math.isfinite(value):
+            failures[name] = f"{name} is {value!r} (not finite)"
+            del values[name]
+    return ({name: values[name] for name in KPI_NAMES if name in values},
+            {name: failures[name] for name in KPI_NAMES if name in failures})
+
+
+def _kpi_signals(time, signals, warmup, dt_rtol):
+    """The checked signals after the warm-up (the body acceleration Wk-weighted too); ValueError if unusable."""
     t = _as_signal(time, "time", min_length=2)
     if not isinstance(signals, Mapping):
         raise ValueError(f"signals must be a mapping of name -> array, got {type(signals).__name__}")
@@ -324,8 +384,6 @@ def kpis(time, signals: Mapping[str, object], *, warmup: float, kt: float,
                 f"signal {key!r} has {arr.size} samples but time has {t.size}"
             )
         data[key] = arr
-    kt = _positive(kt, "kt", "N/m")
-    static_load = _positive(static_load, "static_load", "N")
     dt_rtol = _positive(dt_rtol, "dt_rtol", "(relative)")
     try:
         warmup = float(warmup)
@@ -358,19 +416,4 @@ def kpis(time, signals: Mapping[str, object], *, warmup: float, kt: float,
 
     acc = data["body_acceleration"]
     acc_wk = weighted_signal(acc, 1.0 / dt, "Wk")
-    defl = data["suspension_deflection"][keep]
-    tyre = data["tyre_deflection"][keep]
-    rms_tyre = rms(tyre, "tyre_deflection")
-    peak_tyre = peak(tyre, "tyre_deflection")
-    return {
-        "rms_body_acceleration": rms(acc[keep], "body_acceleration"),
-        "rms_body_acceleration_wk": rms(acc_wk[keep], "body_acceleration"),
-        "peak_body_acceleration": peak(acc[keep], "body_acceleration"),
-        "rms_suspension_deflection": rms(defl, "suspension_deflection"),
-        "peak_suspension_deflection": peak(defl, "suspension_deflection"),
-        "rms_tyre_deflection": rms_tyre,
-        "peak_tyre_deflection": peak_tyre,
-        "rms_dynamic_tyre_load": kt * rms_tyre,
-        "rms_dynamic_tyre_load_relative": kt * rms_tyre / static_load,
-        "peak_dynamic_tyre_load": kt * peak_tyre,
-    }
+    return acc[keep], acc_wk[keep], data["suspension_deflection"][keep], data["tyre_deflection"][keep]

@@ -56,7 +56,10 @@ def cmd_run(args) -> int:
               f"results.mat, plots)")
     failed = [r for r in result.runs if not r.complete]
     for r in failed:
-        print(f"error: run '{r.label}' stopped: {r.error} (results up to there are kept)", file=sys.stderr)
+        if r.kpi_errors:   # the run finished; one or more KPIs could not be computed
+            print(f"error: run '{r.label}': {r.error} (its time series and other KPIs are kept)", file=sys.stderr)
+        else:
+            print(f"error: run '{r.label}' stopped: {r.error} (results up to there are kept)", file=sys.stderr)
     if interrupted:
         kept = sum(r.complete for r in result.runs)
         print(f"mrcosim: interrupted: {kept} finished run(s) kept in {out}/; summary.json marks the interrupted "

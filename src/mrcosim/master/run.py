@@ -53,6 +53,7 @@ class CaseResult:
     complete: bool
     error: str | None = None
     wall_time: float = 0.0
+    kpi_errors: dict[str, str] = field(default_factory=dict)   # KPI -> why it could not be computed
 
     @property
     def label(self) -> str:
@@ -171,14 +172,23 @@ def _vehicle_constants(cosim: CoSimulation, params: dict) -> tuple[float, float]
     return value("kt"), (value("ms") + value("mu")) * 9.80665
 
 
-def _kpis(columns, scenario: Scenario, kt, static_load) -> dict[str, float]:
+def _kpis(columns, scenario: Scenario, kt, static_load) -> tuple[dict[str, float], dict[str, str]]:
+    """(KPIs, {KPI: why it could not be computed}) of a finished run (metrics.kpi_values)."""
     signals = {k: np.asarray(columns[v]) for k, v in KPI_SIGNALS.items() if v in columns}
     if len(signals) < len(KPI_SIGNALS):
-        return {}
+        return {}, {}
     t = np.asarray(columns["time"])
     if t.size < 2 or t[-1] <= scenario.experiment.warmup:
-        return {}
-    return metrics.kpis(t, signals, warmup=scenario.experiment.warmup, kt=kt, static_load=static_load)
+        return {}, {}
+    return metrics.kpi_values(t, signals, warmup=scenario.experiment.warmup, kt=kt, static_load=static_load)
+
+
+def kpi_error(failures: dict[str, str]) -> str:
+    """One line naming each KPI that could not be computed and why (KPIs with the same reason together)."""
+    by_reason: dict[str, list[str]] = {}
+    for name, reason in failures.items():
+        by_reason.setdefault(" ".join(reason.split()), []).append(name)
+    return "; ".join(f"KPI {', '.join(names)} not computed: {reason}" for reason, names in by_reason.items())
 
 
 def _ssd_bindings(scenario: Scenario, paths: dict) -> tuple[dict, dict]:
@@ -366,12 +376,14 @@ def _run_plans(scenario: Scenario, plans, stop: StopRequest, progress: bool) -> 
             if interrupted:
                 error = f"interrupted by the user at t = {cosim.time:.9g} s"
             columns = {k: np.asarray(v, dtype=float) for k, v in recorder.columns().items()}
-            kpis = {}
+            kpis, failures = {}, {}
             if error is None and "Vehicle" in cosim.slaves:   # KPIs are the quarter car's; a rig has none
                 kt, static = _vehicle_constants(cosim, cosim.parameters)
-                kpis = _kpis(columns, scenario, kt, static)
+                kpis, failures = _kpis(columns, scenario, kt, static)
+                if failures:   # the run finished: kept with the KPIs that could be computed, but not complete
+                    error = kpi_error(failures)
             runs.append(CaseResult(case.name, seed, cosim.parameters, columns, kpis, error is None, error,
-                                   _time.perf_counter() - start))
+                                   _time.perf_counter() - start, failures))
     finally:
         if bar is not None:
             bar.close()

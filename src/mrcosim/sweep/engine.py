@@ -5,20 +5,33 @@ One function runs every point (``point.run_point``), wherever it runs:
 * ``Engine(workers=1)``: in this process, one point after the other (no Dask);
 * ``Engine(workers=N)``: a ``distributed.LocalCluster`` of N worker processes
   with one thread each (the FMUs and the pure-Python physics hold the GIL, so
-  threads would not run points side by side);
-* ``Engine(scheduler="tcp://host:8786")`` or ``DASK_SCHEDULER_ADDRESS``: the
+  threads would not run points side by side). It speaks TLS with credentials
+  made for this engine alone (``Security.temporary()``: a key and a self-signed
+  certificate in memory, never on disk), so no other local process, of this
+  user or another, can join it or submit to it; it has no dashboard unless
+  ``dashboard=True`` (and then on 127.0.0.1 only);
+* ``Engine(scheduler="tls://host:8786")`` or ``DASK_SCHEDULER_ADDRESS``: the
   workers of an existing cluster (``dask scheduler``, ``dask worker``,
-  dask-jobqueue); nothing but the bundle's bytes and the tasks travel, so no
-  shared filesystem is needed (the workers need mrcosim installed).
+  dask-jobqueue), reached with the CA, certificate and key of ``security``
+  (``tls_security``) or of the Dask configuration (``distributed.comm.tls.*``);
+  nothing but the bundle's bytes and the tasks travel, so no shared filesystem
+  is needed (the workers need mrcosim installed). A ``tcp://`` scheduler has no
+  authentication at all: the engine says so (``insecure``) and docs/sweeps.md
+  shows only the TLS set-up.
 
 The bundle is scattered once to every worker (``broadcast=True``); each task
 refers to it, so it crosses the network once per worker, not once per point.
-Tasks are submitted with ``retries``: a worker that dies mid-point (killed,
-out of memory, machine lost) costs a re-run of its points elsewhere, not a
-result. Results are handed to ``on_result`` as they complete
-(``as_completed``), in completion order; callers that need the submission
-order sort by task. Ctrl-C (KeyboardInterrupt) cancels what has not finished
-and closes the cluster; the caller keeps what ``on_result`` received.
+A point that raises fails the same way every time, so tasks get no ``retries``:
+``run_point`` turns any failure of the point into a failed result, and only a
+worker that dies mid-point (killed, out of memory, machine lost) makes the
+scheduler run the point again elsewhere (``distributed.scheduler.allowed-failures``
+times, 3 by default), after which it is ``lost``. What comes back from a worker
+is not trusted: each result goes through ``point.check_result`` (names its
+point and bundle, every KPI a finite float) or the point is failed with the
+reason. Results are handed to ``on_result`` as they complete (``as_completed``),
+in completion order; callers that need the submission order sort by task.
+Ctrl-C (KeyboardInterrupt) cancels what has not finished and closes the
+cluster; the caller keeps what ``on_result`` received.
 """
 from __future__ import annotations
 
@@ -30,12 +43,38 @@ import uuid
 from typing import Callable, Iterable
 
 from ..archive import temp_dir_env
-from .point import STATUS_LOST, Bundle, PointTask, run_point
+from .point import STATUS_FAILED, STATUS_LOST, Bundle, PointTask, check_result, run_point
 
-DEFAULT_RETRIES = 3
 WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 """Dask settings for the LocalCluster's workers; for a cluster's own workers, set them in their
 environment: DASK_DISTRIBUTED__WORKER__PROFILE__ENABLED=False (docs/sweeps.md)."""
+NO_HTTP = {"distributed.scheduler.http.routes": [], "distributed.worker.http.routes": []}
+"""Without a dashboard the LocalCluster's HTTP servers serve nothing (no health, metrics or JSON pages)."""
+
+
+class EngineError(RuntimeError):
+    """The engine cannot start as asked (a TLS scheduler without credentials, say): one line."""
+
+
+def tls_security(ca_file: str | None = None, cert: str | None = None, key: str | None = None):
+    """A ``distributed.Security`` requiring TLS from CA, certificate and key files; None if none is given
+    (then the Dask configuration's ``distributed.comm.tls.*`` applies). EngineError names what is missing."""
+    given = {"--tls-ca-file": ca_file, "--tls-cert": cert, "--tls-key": key}
+    if not any(given.values()):
+        return None
+    missing = [name for name, value in given.items() if not value]
+    if missing:
+        raise EngineError(f"TLS needs all of --tls-ca-file, --tls-cert and --tls-key; missing {', '.join(missing)}")
+    for name, value in given.items():
+        if not os.path.isfile(value):
+            raise EngineError(f"{name} {value}: no such file")
+    from distributed.security import Security
+    return Security(require_encryption=True, tls_ca_file=ca_file, tls_client_cert=cert, tls_client_key=key)
+
+
+def insecure(address: str) -> bool:
+    """True for a scheduler address without TLS (tcp://, or no protocol: Dask's default is tcp)."""
+    return not address.startswith("tls://")
 
 
 def default_workers() -> int:
@@ -50,12 +89,13 @@ class Engine:
     """Context manager around the chosen way of running points (see the module docstring)."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *, client=None,
-                 retries: int = DEFAULT_RETRIES, cluster: bool = False):
+                 cluster: bool = False, security=None, dashboard: bool = False):
         self.scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
         self.workers = int(workers) if workers else default_workers()
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers!r}")
-        self.retries = retries
+        self.security = security     # for ``scheduler``; None: the Dask configuration's
+        self.dashboard = dashboard   # the LocalCluster's, on 127.0.0.1:8787
         self.force_cluster = cluster   # a LocalCluster even for one worker (benchmarks of the engine itself)
         self.client = client
         self._own_client = client is None
@@ -82,20 +122,42 @@ class Engine:
         import dask
         from distributed import Client, LocalCluster
         if self.scheduler:
-            self.client = Client(self.scheduler, timeout="30s")
+            self.client = self._connect(Client)
         else:
             # the nannies hand this configuration to their workers: no statistical profiler sampling
             # the point's stack every 10 ms, a slower system monitor (both CPU taken from the points)
             # the workers' temp dir is the engine's own: whatever a worker extracts there (FMUs, bundles) goes
             # when the engine closes, also when a worker was killed mid-point or Ctrl-C stopped it
             # (TMPDIR set while the worker processes are spawned: they inherit it before Python starts)
+            from distributed.security import Security
             self._scratch = tempfile.mkdtemp(prefix="mrcosim-engine-")
-            with temp_dir_env(self._scratch), dask.config.set(WORKER_CONFIG):
+            config = WORKER_CONFIG if self.dashboard else {**WORKER_CONFIG, **NO_HTTP}
+            with temp_dir_env(self._scratch), dask.config.set(config):
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                             host="127.0.0.1", dashboard_address=None,
+                                             protocol="tls://", host="127.0.0.1", security=Security.temporary(),
+                                             dashboard_address="127.0.0.1:8787" if self.dashboard else None,
                                              silence_logs=logging.ERROR, local_directory=self._scratch)
+            if not self.dashboard:
+                # the scheduler listens for HTTP even without a dashboard (on 8787 by default): closed, so that
+                # nothing but the TLS port of this cluster is open
+                self._cluster.scheduler.http_server.stop()
             self.client = Client(self._cluster)
+            if not self.dashboard:
+                from .cluster import NoHttp
+                self.client.register_plugin(NoHttp())
         return self
+
+    def _connect(self, Client):
+        from distributed.security import Security
+        security = self.security if self.security is not None else Security()   # the Dask configuration's
+        if not insecure(self.scheduler) and not security.require_encryption:
+            raise EngineError(f"the scheduler at {self.scheduler} speaks TLS: give --tls-ca-file, --tls-cert and "
+                              f"--tls-key (or distributed.comm.tls.* in the Dask configuration; docs/sweeps.md)")
+        try:
+            return Client(self.scheduler, timeout="30s", security=security)
+        except (OSError, TimeoutError) as exc:
+            raise EngineError(f"cannot connect to the Dask scheduler at {self.scheduler}: "
+                              + " ".join(str(exc).split())) from None
 
     def __exit__(self, *exc) -> None:
         self.close()
@@ -121,8 +183,9 @@ class Engine:
         if not tasks:
             return
         if self.in_process:
+            expected: dict[str, tuple[str, ...]] = {}
             for task in tasks:
-                on_result(task, run_point(task, bundle))
+                on_result(task, check_result(task, bundle, run_point(task, bundle), expected_kpis(task, expected)))
                 if progress is not None:
                     progress.update(1)
             return
@@ -134,18 +197,13 @@ class Engine:
         batch = uuid.uuid4().hex[:8]   # task keys unique per call: equal points may come twice
         futures = client.map(run_point, tasks, bundle=shared,
                              key=[f"mrcosim-point-{t.key}-{batch}-{i}" for i, t in enumerate(tasks)],
-                             retries=self.retries, pure=False)
+                             pure=False)
         by_key = {f.key: t for f, t in zip(futures, tasks)}
+        expected: dict[str, tuple[str, ...]] = {}
         try:
             for future in as_completed(futures):
                 task = by_key[future.key]
-                if future.status == "finished":
-                    result = future.result()
-                else:
-                    exc = future.exception()
-                    result = {"key": task.key, "kpis": {}, "status": STATUS_LOST, "wall_time": 0.0,
-                              "error": f"the engine could not run the point: {type(exc).__name__}: "
-                                       + " ".join(str(exc).split())}
+                result = _outcome(future, task, bundle, expected)
                 future.release()
                 on_result(task, result)
                 if progress is not None:
@@ -153,3 +211,33 @@ class Engine:
         except BaseException:
             client.cancel(futures)
             raise
+
+
+def _outcome(future, task: PointTask, bundle: Bundle, expected: dict) -> dict:
+    """The checked result of a finished task; a task that raised failed (it would raise again); lost only when
+    the workers running it died more often than the scheduler allows (KilledWorker)."""
+    from distributed import KilledWorker
+    if future.status == "finished":
+        try:
+            result = future.result()
+        except Exception as exc:   # noqa: BLE001 - a result that cannot even be read is the worker's failure
+            return {"key": task.key, "kpis": {}, "status": STATUS_FAILED, "wall_time": 0.0,
+                    "error": f"rejected the worker's result: unreadable: {type(exc).__name__}: "
+                             + " ".join(str(exc).split())}
+        return check_result(task, bundle, result, expected_kpis(task, expected))
+    exc = future.exception()
+    lost = isinstance(exc, KilledWorker)
+    what = "the engine could not run the point" if lost else "the point raised"
+    return {"key": task.key, "kpis": {}, "status": STATUS_LOST if lost else STATUS_FAILED, "wall_time": 0.0,
+            "error": f"{what}: {type(exc).__name__}: " + " ".join(str(exc).split())}
+
+
+def expected_kpis(task: PointTask, cache: dict) -> tuple[str, ...]:
+    """The KPIs an ok result of the task carries: the quarter car's if its system has a Vehicle, else none."""
+    path = str(task.scenario.system_path)
+    if path not in cache:
+        from ..master.results import KPI_UNITS
+        from ..master.ssp import read_ssd
+        names = {c.name for c in read_ssd(task.scenario.system_path).components}
+        cache[path] = tuple(KPI_UNITS) if "Vehicle" in names else ()
+    return cache[path]

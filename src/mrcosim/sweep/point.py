@@ -3,9 +3,10 @@
 ``run_point(task, bundle)`` is what every engine runs, in this process, in a
 LocalCluster worker or on a remote ``dask worker``: it depends on nothing but
 its arguments (no global state, no shared filesystem). The ``Bundle`` carries
-the bytes of the FMUs and of the system structure; a worker writes them once
-into its temporary folder under the bundle's content hash and reuses them for
-every later point (``materialize``). The ``PointTask`` carries the scenario of
+the bytes of the FMUs and of the system structure; each point checks them
+against the bundle's digest and writes them into a fresh private folder that
+goes when the point ends (``materialized``): no cache another local user could
+plant a same-size FMU in, nothing left in the temp dir. The ``PointTask`` carries the scenario of
 the point already resolved on the client (parameter sets expanded into values,
 one case, at most one road seed), so the worker never reads a scenario file or
 ``models/``.
@@ -15,11 +16,13 @@ not travel with the bundle (the FMUs' own resources do).
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import hashlib
 import json
 import math
 import os
+import shutil
 import socket
 import tempfile
 import time
@@ -31,6 +34,17 @@ STATUS_FAILED = "failed"     # the simulation itself failed (FMU error, divergen
 STATUS_LOST = "lost"         # the engine could not run it (worker died more often than the retries allow)
 
 
+class BundleError(ValueError):
+    """A bundle whose bytes are not the ones its digest names (changed in transit or in memory)."""
+
+
+def _digest(files) -> str:
+    h = hashlib.sha256()
+    for name, data in files:
+        h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
+    return h.hexdigest()
+
+
 @dataclass(frozen=True)
 class Bundle:
     """The files a point needs on a worker, by content: {file name: bytes} (FMUs and the SSD)."""
@@ -40,30 +54,38 @@ class Bundle:
     @classmethod
     def from_paths(cls, paths) -> "Bundle":
         files = tuple(sorted((Path(p).name, Path(p).read_bytes()) for p in paths))
-        h = hashlib.sha256()
-        for name, data in files:
-            h.update(name.encode() + b"\0" + hashlib.sha256(data).digest())
-        return cls(files, h.hexdigest())
+        return cls(files, _digest(files))
 
     def file_digests(self) -> dict[str, str]:
         return {name: hashlib.sha256(data).hexdigest() for name, data in self.files}
 
+    def verify(self) -> None:
+        """BundleError unless the bytes hash to the digest (and every name is a plain file name)."""
+        for name, _ in self.files:
+            if not isinstance(name, str) or name in ("", ".", "..") or "/" in name or "\\" in name \
+                    or name.startswith("."):
+                raise BundleError(f"bundle {self.digest[:12]}: file name {name!r} is not a plain file name")
+        if _digest(self.files) != self.digest:
+            raise BundleError(f"bundle {self.digest[:12]}: its files do not match its digest")
 
-def materialize(bundle: Bundle, root: Path | None = None) -> Path:
-    """The bundle's files in ``<tmp>/mrcosim-bundles/<digest>/``, written once per machine (atomically)."""
-    folder = Path(root or tempfile.gettempdir()) / "mrcosim-bundles" / bundle.digest[:32]
-    folder.mkdir(parents=True, exist_ok=True)
-    for name, data in bundle.files:
-        target = folder / name
-        if target.is_file() and target.stat().st_size == len(data):
-            continue
-        # several worker processes of one machine may write the same file at once: each writes its
-        # own temporary file and renames it, so a reader never sees a partial FMU
-        fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{name}.")
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-        os.replace(tmp, target)
-    return folder
+
+@contextlib.contextmanager
+def materialized(bundle: Bundle):
+    """The bundle's files, verified, in a fresh private folder (``mkdtemp``: 0700, a name nobody can plant
+    beforehand) that is removed on leaving: no cache anybody else could fill, nothing left behind.
+
+    Writing ~1 MB per point costs about a millisecond (fmpy extracts each FMU per run anyway);
+    a folder shared between points or users would need trusting what is in it."""
+    bundle.verify()
+    folder = Path(tempfile.mkdtemp(prefix="mrcosim-bundle-"))
+    try:
+        for name, data in bundle.files:
+            fd = os.open(folder / name, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
+            with os.fdopen(fd, "wb") as f:
+                f.write(data)
+        yield folder
+    finally:
+        shutil.rmtree(folder, ignore_errors=True)
 
 
 @dataclass(frozen=True)
@@ -90,23 +112,30 @@ def point_key(scenario, bundle: Bundle, system_file: str) -> str:
 
 
 def run_point(task: PointTask, bundle: Bundle) -> dict:
-    """Run one point; never raises for a failure of the simulation (it is the result's status)."""
+    """Run one point; never raises for a failure of the point itself (it is the result's status).
+
+    A point that fails fails the same way every time (the run is deterministic), so any exception
+    of the run is a failed point, never something to retry; only a lost worker makes Dask run a
+    point again (engine.py). The result is plain data (str, float, bool, lists and dicts of those),
+    checked on arrival by ``check_result``."""
     from ..master.cosim import ConfigurationError
     from ..master.run import run
     from ..master.scenario import ScenarioError
     start, cpu = time.perf_counter(), time.process_time()
-    folder = materialize(bundle)
-    scenario = dataclasses.replace(task.scenario, system_path=folder / task.system_file)
-    out = {"key": task.key, "kpis": {}, "status": STATUS_FAILED, "error": "", "wall_time": 0.0,
-           "worker": f"{socket.gethostname()}:{os.getpid()}"}   # where it ran: not part of the results
+    out = {"key": task.key, "bundle": bundle.digest, "kpis": {}, "status": STATUS_FAILED, "error": "",
+           "wall_time": 0.0, "worker": f"{socket.gethostname()}:{os.getpid()}"}   # where it ran: not a result
     try:
-        result = run(scenario, fmu_dir=folder)
-    except (ConfigurationError, ScenarioError) as exc:
+        with materialized(bundle) as folder:
+            result = run(dataclasses.replace(task.scenario, system_path=folder / task.system_file), fmu_dir=folder)
+    except (ConfigurationError, ScenarioError, BundleError) as exc:
         out["error"] = _one_line(exc)
+    except Exception as exc:   # noqa: BLE001 - a bug or an unforeseen input: the point's failure, one line
+        out["error"] = f"{type(exc).__name__}: {_one_line(exc)}"
     else:
         r = result.runs[0]
-        out["kpis"] = dict(r.kpis)
-        out["complete"], out["run_error"] = r.complete, r.error
+        out["kpis"] = {k: float(v) for k, v in r.kpis.items()}
+        out["complete"], out["run_error"] = bool(r.complete), r.error
+        out["kpi_errors"] = dict(r.kpi_errors)
         bad = sorted(k for k, v in r.kpis.items() if not math.isfinite(v))
         if not r.complete:
             out["error"] = _one_line(r.error)
@@ -118,10 +147,82 @@ def run_point(task: PointTask, bundle: Bundle) -> dict:
             out["status"] = STATUS_OK
         if task.series:
             out["columns"] = {k: list(map(float, v)) for k, v in r.columns.items()}
-        out["run"] = {"order": result.order, "loop_breaks": result.loop_breaks, "warnings": result.warnings}
+        out["run"] = {"order": list(result.order), "loop_breaks": list(result.loop_breaks),
+                      "warnings": list(result.warnings)}
     out["wall_time"] = time.perf_counter() - start
     out["cpu_time"] = time.process_time() - cpu   # this process's CPU: what the point cost, whatever the load
     return out
+
+
+MAX_ERROR = 2000   # characters of a worker's error line kept in the table
+
+
+def check_result(task: PointTask, bundle: Bundle, result, kpis: tuple[str, ...]) -> dict:
+    """A worker's result as plain data, or the point failed with a one-line reason: what comes back from a
+    worker is not trusted. It must be a dict naming this point (``key``) and this bundle (``bundle``), with
+    a known status; an ok result carries exactly the KPIs ``kpis`` (the quarter car's, or none for a
+    system without a Vehicle), each a finite float."""
+    def failed(reason: str) -> dict:
+        return {"key": task.key, "kpis": {}, "status": STATUS_FAILED, "wall_time": 0.0,
+                "error": f"rejected the worker's result: {reason}"}
+    if not isinstance(result, dict):
+        return failed(f"a {type(result).__name__}, not a result")
+    if result.get("key") != task.key:
+        return failed(f"it names point {_short(result.get('key'))}, not {task.key}")
+    if result.get("bundle") != bundle.digest:
+        return failed(f"it was computed from bundle {_short(result.get('bundle'))}, not {bundle.digest[:12]}")
+    status = result.get("status")
+    if status not in (STATUS_OK, STATUS_FAILED):
+        return failed(f"unknown status {_short(status)}")
+    got = result.get("kpis")
+    if not isinstance(got, dict) or not all(isinstance(k, str) for k in got):
+        return failed("its KPIs are not a table of names and numbers")
+    values = {k: v for k, v in got.items() if isinstance(v, float) and math.isfinite(v)}
+    if status == STATUS_OK:
+        missing, extra = sorted(set(kpis) - set(got)), sorted(set(got) - set(kpis))
+        bad = sorted(k for k in set(got) & set(kpis) if k not in values)
+        if missing or extra or bad:
+            return failed("; ".join(part for part in (
+                missing and f"KPI(s) missing: {', '.join(missing)}",
+                extra and f"unknown KPI(s): {', '.join(_short(k) for k in extra[:5])}",
+                bad and f"KPI(s) not a finite number: {', '.join(bad)}") if part))
+    out = {"key": task.key, "bundle": bundle.digest, "status": status, "kpis": values,
+           "error": _one_line(result.get("error") or "")[:MAX_ERROR] if isinstance(result.get("error"), str) else "",
+           "wall_time": _seconds(result.get("wall_time")), "cpu_time": _seconds(result.get("cpu_time")),
+           "worker": _short(result.get("worker"), 200)}
+    if status == STATUS_FAILED and not out["error"]:
+        out["error"] = "failed without a reason"
+    if "complete" in result:
+        if not isinstance(result["complete"], bool) or not isinstance(result.get("run_error"), (str, type(None))):
+            return failed("its run status is not a flag and a message")
+        out["complete"], out["run_error"] = result["complete"], result["run_error"]
+        errors = result.get("kpi_errors", {})
+        if not isinstance(errors, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in errors.items()):
+            return failed("its KPI errors are not a table of names and reasons")
+        out["kpi_errors"] = {k: _one_line(v)[:MAX_ERROR] for k, v in errors.items()}
+    if "run" in result:
+        run = result["run"]
+        if not isinstance(run, dict) or not all(isinstance(run.get(k), list) and all(isinstance(x, str) for x in run[k])
+                                                for k in ("order", "loop_breaks", "warnings")):
+            return failed("its run notes are not lists of text")
+        out["run"] = {k: list(run[k]) for k in ("order", "loop_breaks", "warnings")}
+    if task.series and status == STATUS_OK or "columns" in result:
+        columns = result.get("columns")
+        if not isinstance(columns, dict) or "time" not in columns or not all(
+                isinstance(k, str) and isinstance(v, list) and all(isinstance(x, float) for x in v)
+                for k, v in columns.items()) or len({len(v) for v in columns.values()}) != 1:
+            return failed("its time series are not columns of numbers of one length")
+        out["columns"] = columns
+    return out
+
+
+def _seconds(value) -> float:
+    return float(value) if isinstance(value, float) and math.isfinite(value) and value >= 0.0 else 0.0
+
+
+def _short(value, limit: int = 40) -> str:
+    text = value if isinstance(value, str) else repr(value)
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def _one_line(message) -> str:

@@ -90,7 +90,7 @@ def _result(scenario, plans, results: dict[int, dict], interrupted: bool) -> Res
             raise RuntimeError(f"run '{case.name}' seed {seed}: {r.get('error')}")
         columns = {k: np.asarray(v, dtype=float) for k, v in r["columns"].items()}
         runs.append(CaseResult(case.name, seed, cosim.parameters, columns, r["kpis"], r["complete"],
-                               r["run_error"], r["wall_time"]))
+                               r["run_error"], r["wall_time"], r.get("kpi_errors", {})))
     first = next((r["run"] for r in results.values() if "run" in r), None)
     if first is None:   # interrupted before any run finished: the plan's own order and notes
         cosim = plans[0][2]
