@@ -208,33 +208,65 @@ def test_killed_worker_costs_a_retry_not_a_result(dask_client, tmp_path, fmu_dir
     assert pids_before[victim] not in dask_client.run(os.getpid).values()
 
 
-def test_scheduler_and_workers_as_separate_processes(reference, tmp_path, fmu_dir):
-    """`dask scheduler` + `dask worker` on 127.0.0.1; the CLI finds them through DASK_SCHEDULER_ADDRESS."""
+def make_certificates(folder: Path) -> Path:
+    """The CA, node and client keys and certificates, made by the openssl commands docs/sweeps.md shows."""
+    import shlex
+    docs = (REPO / "docs" / "sweeps.md").read_text(encoding="utf-8")
+    commands = [line.strip() for line in docs.splitlines() if line.startswith("    openssl ")]
+    assert len(commands) == 5, commands
+    folder.mkdir()
+    for command in commands:
+        subprocess.run(shlex.split(command), cwd=folder, check=True, capture_output=True, timeout=120)
+    return folder
+
+
+@pytest.mark.skipif(__import__("shutil").which("openssl") is None, reason="needs the openssl command")
+def test_tls_scheduler_and_workers_as_separate_processes(reference, tmp_path, fmu_dir):
+    """`dask scheduler` + `dask worker` with TLS as docs/sweeps.md shows them (on 127.0.0.1); the CLI finds the
+    scheduler through DASK_SCHEDULER_ADDRESS and connects with the client's certificate; without it, or with a
+    certificate another CA signed, nobody connects."""
+    from distributed import Client
+    from distributed.security import Security
     _, rows = reference
+    certs = make_certificates(tmp_path / "certs")
+    node = ["--tls-ca-file", str(certs / "ca.pem"), "--tls-cert", str(certs / "node.pem"),
+            "--tls-key", str(certs / "node.key")]
+    client = ["--tls-ca-file", str(certs / "ca.pem"), "--tls-cert", str(certs / "client.pem"),
+              "--tls-key", str(certs / "client.key")]
     bin_dir = Path(sys.executable).parent
     sched_file = tmp_path / "scheduler.json"
     env = {k: v for k, v in os.environ.items() if k != "DASK_SCHEDULER_ADDRESS"}
     procs = []
     try:
-        procs.append(subprocess.Popen([str(bin_dir / "dask"), "scheduler", "--host", "127.0.0.1", "--port", "0",
-                                       "--no-dashboard", "--scheduler-file", str(sched_file)],
+        procs.append(subprocess.Popen([str(bin_dir / "dask"), "scheduler", "--protocol", "tls", "--host", "127.0.0.1",
+                                       "--port", "0", "--no-dashboard", *node, "--scheduler-file", str(sched_file)],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                       start_new_session=True))
         deadline = time.monotonic() + 60
         while not sched_file.is_file() and time.monotonic() < deadline:
             time.sleep(0.1)
         address = json.loads(sched_file.read_text())["address"]
+        assert address.startswith("tls://127.0.0.1:")
         procs.append(subprocess.Popen([str(bin_dir / "dask"), "worker", address, "--nworkers", "2", "--nthreads",
-                                       "1", "--host", "127.0.0.1", "--no-dashboard",
+                                       "1", "--host", "127.0.0.1", "--no-dashboard", *node,
                                        "--local-directory", str(tmp_path / "workers")],
                                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env,
                                       start_new_session=True))
         path = sweep_file(tmp_path)
-        done = subprocess.run([str(bin_dir / "mrcosim"), "sweep", str(path), "--out", str(tmp_path / "out"),
-                               "--fmu-dir", str(fmu_dir)], env={**env, "DASK_SCHEDULER_ADDRESS": address},
-                              capture_output=True, text=True, timeout=240)
+        mrcosim = [str(bin_dir / "mrcosim"), "sweep", str(path), "--out", str(tmp_path / "out"),
+                   "--fmu-dir", str(fmu_dir)]
+        env_sched = {**env, "DASK_SCHEDULER_ADDRESS": address}
+        refused = subprocess.run(mrcosim, env=env_sched, capture_output=True, text=True, timeout=120)
+        assert refused.returncode != 0
+        assert "speaks TLS: give --tls-ca-file, --tls-cert and --tls-key" in refused.stderr
+        assert "Traceback" not in refused.stderr and not (tmp_path / "out" / "points").exists()
+        with pytest.raises(Exception):   # a certificate, but one another CA signed
+            Client(address, timeout=3, security=Security.temporary())
+        with pytest.raises((OSError, TimeoutError)):   # plain TCP to the TLS port
+            Client("tcp://" + address.split("://", 1)[1], timeout=3)
+        done = subprocess.run([*mrcosim, *client], env=env_sched, capture_output=True, text=True, timeout=240)
         assert done.returncode == 0, done.stderr[-2000:]
-        assert f"on the Dask scheduler at {address}" in done.stderr
+        assert f"on the Dask scheduler at {address}" in done.stderr and "warning" not in done.stderr
     finally:
         for p in reversed(procs):
             try:

@@ -18,23 +18,50 @@ def _positive_int(text: str) -> int:
     return n
 
 
+def add_cluster_arguments(p) -> None:
+    """--scheduler, its TLS credentials and --dashboard (docs/sweeps.md, "A cluster by hand")."""
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run on an existing Dask cluster, tls://host:8786 (default $DASK_SCHEDULER_ADDRESS)")
+    p.add_argument("--tls-ca-file", metavar="PEM", help="CA certificate of the cluster (with --scheduler tls://...)")
+    p.add_argument("--tls-cert", metavar="PEM", help="this client's certificate, signed by that CA")
+    p.add_argument("--tls-key", metavar="PEM", help="this client's private key")
+    p.add_argument("--dashboard", action="store_true",
+                   help="the local cluster's Dask dashboard on 127.0.0.1:8787 (default: none)")
+
+
 def add_jobs_argument(p) -> None:
     p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
                    help="run the cases x seeds as N worker processes on the sweep engine (default: one per "
                         "core; 1 = in this process); results and files are the same as a sequential run")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run on an existing Dask cluster (tcp://host:8786; default $DASK_SCHEDULER_ADDRESS)")
+    add_cluster_arguments(p)
+
+
+def engine_options(args) -> dict:
+    """Engine keywords from the cluster arguments; a warning for a scheduler without TLS; UserError if unusable."""
+    import os
+    from ..cli import UserError
+    from .engine import EngineError, insecure, tls_security
+    try:
+        security = tls_security(getattr(args, "tls_ca_file", None), getattr(args, "tls_cert", None),
+                                getattr(args, "tls_key", None))
+    except EngineError as exc:
+        raise UserError(str(exc)) from None
+    address = getattr(args, "scheduler", None) or os.environ.get("DASK_SCHEDULER_ADDRESS")
+    if address and insecure(address):
+        _log(f"warning: {address} has no authentication: whoever reaches it can run code in this process and on "
+             f"its workers; use tls:// (docs/sweeps.md, \"A cluster by hand\")")
+    return {"security": security, "dashboard": bool(getattr(args, "dashboard", False))}
 
 
 def run_on_engine(scenario, args, fmu_dir, out):
     """``mrcosim run`` through the engine: the Result and the files master.run.run gives (runs.run_parallel)."""
     from ..cli import UserError
-    from .engine import default_workers
+    from .engine import EngineError, default_workers
     from .runs import run_parallel
     try:
         return run_parallel(scenario, jobs=args.jobs or default_workers(), scheduler=args.scheduler,
-                            fmu_dir=fmu_dir, progress=True, out=out)
-    except RuntimeError as exc:   # a run the engine lost (workers died more often than the retries)
+                            fmu_dir=fmu_dir, progress=True, out=out, engine_options=engine_options(args))
+    except RuntimeError as exc:   # a run the engine lost (workers died more often than allowed), or EngineError
         raise UserError(str(exc)) from None
 
 
@@ -60,8 +87,13 @@ def cmd_sweep(args) -> int:
     sweep = _load(load_sweep, args.sweep, args.fmu_dir)
     out = Path(args.out) if args.out else Path("out") / "sweeps" / Path(args.sweep).stem
     log = _log
-    outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, series=args.series,
-                        fmu_dir=args.fmu_dir, log=log)
+    from ..cli import UserError
+    from .engine import EngineError
+    try:
+        outcome = run_sweep(sweep, out, workers=args.workers, scheduler=args.scheduler, series=args.series,
+                            fmu_dir=args.fmu_dir, log=log, engine_options=engine_options(args))
+    except EngineError as exc:
+        raise UserError(str(exc)) from None
     failed = [r for r in outcome.rows if r["status"] != "ok"]
     print(f"{len(outcome.rows)} of {len(sweep.points())} points in {out}/ (points.parquet, points.csv, "
           f"sweep.json, plots/): {outcome.ran} run now, {outcome.skipped} from before, {len(failed)} not ok; "
@@ -77,13 +109,15 @@ def cmd_sweep(args) -> int:
 def cmd_tune(args) -> int:
     from ..cli import UserError
     from .definition import SweepError
+    from .engine import EngineError
     from .tune import format_report, load_tune, tune
     spec = _load(load_tune, args.tune, args.fmu_dir)
     out = Path(args.out) if args.out else Path("out") / "tune" / Path(args.tune).stem
     log = _log
     try:
-        doc = tune(spec, out, workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir, log=log)
-    except SweepError as exc:
+        doc = tune(spec, out, workers=args.workers, scheduler=args.scheduler, fmu_dir=args.fmu_dir, log=log,
+                   engine_options=engine_options(args))
+    except (SweepError, EngineError) as exc:
         raise UserError(str(exc)) from None
     except KeyboardInterrupt:
         print(f"interrupted: the finished points are kept in {out}/points; the same command resumes",
@@ -100,8 +134,7 @@ def register(sub) -> None:
     p.add_argument("--out", help="output folder (default out/sweeps/<sweep file name>)")
     p.add_argument("--workers", type=_positive_int, metavar="N",
                    help="local worker processes (default: one per core; 1 = in this process)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="existing Dask scheduler, e.g. tcp://host:8786 (default $DASK_SCHEDULER_ADDRESS)")
+    add_cluster_arguments(p)
     p.add_argument("--series", action="store_true", help="also write each point's time series (series/*.csv)")
     p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
     p.set_defaults(func=cmd_sweep)
@@ -111,6 +144,6 @@ def register(sub) -> None:
     p.add_argument("--out", help="output folder (default out/tune/<tune file name>)")
     p.add_argument("--workers", type=_positive_int, metavar="N",
                    help="local worker processes (default: one per core; 1 = in this process)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="existing Dask scheduler (default $DASK_SCHEDULER_ADDRESS)")
+    add_cluster_arguments(p)
     p.add_argument("--fmu-dir", help="folder with the FMUs (default build/fmus, built when missing)")
     p.set_defaults(func=cmd_tune)

@@ -136,10 +136,12 @@ class Engine:
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                              protocol="tls://", host="127.0.0.1", security=Security.temporary(),
                                              dashboard_address="127.0.0.1:8787" if self.dashboard else None,
+                                             scheduler_kwargs=None if self.dashboard else
+                                             {"dashboard_address": "127.0.0.1:0"},
                                              silence_logs=logging.ERROR, local_directory=self._scratch)
             if not self.dashboard:
-                # the scheduler listens for HTTP even without a dashboard (on 8787 by default): closed, so that
-                # nothing but the TLS port of this cluster is open
+                # the scheduler listens for HTTP even without a dashboard (on 8787 unless told another port): a
+                # random port, closed at once, so that nothing but the TLS ports of this cluster is open
                 self._cluster.scheduler.http_server.stop()
             self.client = Client(self._cluster)
             if not self.dashboard:
@@ -150,7 +152,7 @@ class Engine:
     def _connect(self, Client):
         from distributed.security import Security
         security = self.security if self.security is not None else Security()   # the Dask configuration's
-        if not insecure(self.scheduler) and not security.require_encryption:
+        if not insecure(self.scheduler) and not (security.tls_ca_file and security.tls_client_cert):
             raise EngineError(f"the scheduler at {self.scheduler} speaks TLS: give --tls-ca-file, --tls-cert and "
                               f"--tls-key (or distributed.comm.tls.* in the Dask configuration; docs/sweeps.md)")
         try:

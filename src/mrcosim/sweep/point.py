@@ -6,10 +6,10 @@ its arguments (no global state, no shared filesystem). The ``Bundle`` carries
 the bytes of the FMUs and of the system structure; each point checks them
 against the bundle's digest and writes them into a fresh private folder that
 goes when the point ends (``materialized``): no cache another local user could
-plant a same-size FMU in, nothing left in the temp dir. The ``PointTask`` carries the scenario of
-the point already resolved on the client (parameter sets expanded into values,
-one case, at most one road seed), so the worker never reads a scenario file or
-``models/``.
+plant a same-size FMU in, nothing left in the temp dir. The ``PointTask``
+carries the scenario of the point already resolved on the client (parameter
+sets expanded into values, one case, at most one road seed), so the worker
+never reads a scenario file or ``models/``.
 
 Known limit: a Road ``csv.file`` profile names a file on the client; it does
 not travel with the bundle (the FMUs' own resources do).
@@ -197,7 +197,8 @@ def check_result(task: PointTask, bundle: Bundle, result, kpis: tuple[str, ...])
             return failed("its run status is not a flag and a message")
         out["complete"], out["run_error"] = result["complete"], result["run_error"]
         errors = result.get("kpi_errors", {})
-        if not isinstance(errors, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in errors.items()):
+        if not isinstance(errors, dict) or not all(isinstance(k, str) and isinstance(v, str)
+                                                   for k, v in errors.items()):
             return failed("its KPI errors are not a table of names and reasons")
         out["kpi_errors"] = {k: _one_line(v)[:MAX_ERROR] for k, v in errors.items()}
     if "run" in result:

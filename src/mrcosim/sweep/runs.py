@@ -32,7 +32,7 @@ def run_tasks(scenario, fmu_dir=None) -> list[PointTask]:
 
 
 def run_parallel(scenario, *, jobs: int | None = None, scheduler: str | None = None, client=None,
-                 fmu_dir=None, progress: bool = False, out=None) -> Result:
+                 fmu_dir=None, progress: bool = False, out=None, engine_options: dict | None = None) -> Result:
     """Like ``master.run.run(scenario, out=out)``, each (case, seed) a task on the engine.
 
     The same guarantees as the in-process run: every input and FMU parameter range checked before
@@ -57,7 +57,7 @@ def run_parallel(scenario, *, jobs: int | None = None, scheduler: str | None = N
             bar = tqdm(total=len(tasks), unit="run", desc=scenario.name, disable=None, delay=2.0, leave=False)
         try:
             with Engine(min(jobs or len(tasks), len(tasks)) if not (scheduler or client) else jobs,
-                        scheduler, client=client) as engine:
+                        scheduler, client=client, **(engine_options or {})) as engine:
                 engine.map(tasks, bundle, lambda t, r: results.__setitem__(index[id(t)], r), bar)
         except KeyboardInterrupt:   # the engine cancelled the rest; what finished is kept
             interrupted = True

@@ -107,8 +107,9 @@ def record_of(point: SweepPoint, task: PointTask, result: dict) -> dict:
 
 def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, scheduler: str | None = None,
               client=None, series: bool = False, progress: bool = True, fmu_dir=None, plots: bool = True,
-              log=None) -> SweepOutcome:
-    """Run the sweep's missing points, then write the table and plots (also after Ctrl-C)."""
+              log=None, engine_options: dict | None = None) -> SweepOutcome:
+    """Run the sweep's missing points, then write the table and plots (also after Ctrl-C).
+    ``engine_options``: more keywords of ``Engine`` (security, dashboard)."""
     start = time.perf_counter()
     out = Path(out)
     bundle, system_file = bundle_for(sweep.scenario, fmu_dir)
@@ -143,7 +144,7 @@ def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, scheduler:
         bar = tqdm(total=len(todo), unit="point", desc=sweep.scenario.name, disable=None, smoothing=0.1)
     try:
         if todo:
-            with Engine(workers, scheduler, client=client) as engine:
+            with Engine(workers, scheduler, client=client, **(engine_options or {})) as engine:
                 if log:
                     log(f"{len(todo)} point(s) to run ({outcome.skipped} already done) on {engine.describe()}")
                 engine.map([t for _, t in todo], bundle, on_result, bar)

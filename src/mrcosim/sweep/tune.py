@@ -378,7 +378,7 @@ def _stats(values) -> tuple[float, float]:
 
 
 def tune(spec: TuneSpec, out: Path, *, workers: int | None = None, scheduler: str | None = None, client=None,
-         fmu_dir=None, progress: bool = True, log=print) -> dict:
+         fmu_dir=None, progress: bool = True, log=print, engine_options: dict | None = None) -> dict:
     """Search on the training seeds, then report baseline, untuned and tuned on train and test seeds."""
     start = time.perf_counter()
     out = Path(out)
@@ -402,7 +402,7 @@ def tune(spec: TuneSpec, out: Path, *, workers: int | None = None, scheduler: st
             c[p.key] = rounded(p.decode(float(xi)), p)
         return c
 
-    with Engine(workers, scheduler, client=client) as engine:
+    with Engine(workers, scheduler, client=client, **(engine_options or {})) as engine:
         log(f"tuning case '{spec.case}' on seeds {spec.train_seeds} against '{spec.baseline}', on "
             f"{engine.describe()}")
         ev = Evaluator(engine, store, bundle, system_file, progress)
