@@ -25,7 +25,8 @@ import pytest
 from mrcosim import cli
 from mrcosim.sweep import engine as engine_module
 from mrcosim.sweep.definition import load_sweep
-from mrcosim.sweep.point import Bundle, check_result, run_point
+from mrcosim.sweep import point as point_module
+from mrcosim.sweep.point import Bundle, run_point
 from mrcosim.sweep.study import bundle_for, make_tasks, run_sweep
 
 HERE = Path(__file__).resolve().parent
@@ -109,8 +110,7 @@ def test_a_bundle_whose_bytes_do_not_match_its_digest_fails_the_point(point):
 def test_a_bundle_file_name_that_is_not_a_plain_name_fails_the_point(point, name):
     task, bundle = point
     files = tuple(sorted(bundle.files + ((name, b"x"),)))
-    from mrcosim.sweep.point import _digest
-    result = run_point(task, Bundle(files, _digest(files)))
+    result = run_point(task, Bundle(files, point_module._digest(files)))
     assert result["status"] == "failed" and "not a plain file name" in result["error"]
 
 
@@ -143,7 +143,7 @@ MALICIOUS = {
 def test_a_forged_or_broken_result_is_a_failed_point(point, good, case):
     task, bundle = point
     forge, reason = MALICIOUS[case]
-    checked = check_result(task, bundle, forge(good), KPIS)
+    checked = point_module.check_result(task, bundle, forge(good), KPIS)
     assert checked["status"] == "failed"
     assert checked["error"].startswith("rejected the worker's result: ") and reason in checked["error"]
     assert "\n" not in checked["error"]
@@ -151,7 +151,7 @@ def test_a_forged_or_broken_result_is_a_failed_point(point, good, case):
 
 def test_an_honest_result_passes_the_check_unchanged(point, good):
     task, bundle = point
-    checked = check_result(task, bundle, good, KPIS)
+    checked = point_module.check_result(task, bundle, good, KPIS)
     assert checked["status"] == "ok" and checked["kpis"] == good["kpis"] and checked["error"] == ""
 
 

@@ -195,7 +195,10 @@ class Engine:
         client = self.client
         shared = self._shared.get(bundle.digest)
         if shared is None:   # once per engine: tune calls map once per Nelder-Mead candidate
-            shared = self._shared[bundle.digest] = client.scatter(bundle, broadcast=True, hash=False)
+            try:
+                shared = self._shared[bundle.digest] = client.scatter(bundle, broadcast=True, hash=False)
+            except TimeoutError:   # a scheduler without workers (none started, or none with the certificates)
+                raise EngineError(f"no workers joined {self.describe()}; nothing ran") from None
         batch = uuid.uuid4().hex[:8]   # task keys unique per call: equal points may come twice
         futures = client.map(run_point, tasks, bundle=shared,
                              key=[f"mrcosim-point-{t.key}-{batch}-{i}" for i, t in enumerate(tasks)],

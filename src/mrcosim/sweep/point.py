@@ -74,8 +74,8 @@ def materialized(bundle: Bundle):
     """The bundle's files, verified, in a fresh private folder (``mkdtemp``: 0700, a name nobody can plant
     beforehand) that is removed on leaving: no cache anybody else could fill, nothing left behind.
 
-    Writing ~1 MB per point costs about a millisecond (fmpy extracts each FMU per run anyway);
-    a folder shared between points or users would need trusting what is in it."""
+    That costs a few milliseconds per point (docs/sweeps.md, "The engine"); a folder shared between
+    points or users would mean trusting whatever is in it."""
     bundle.verify()
     folder = Path(tempfile.mkdtemp(prefix="mrcosim-bundle-"))
     try:
