@@ -267,6 +267,16 @@ def test_tls_scheduler_and_workers_as_separate_processes(reference, tmp_path, fm
         done = subprocess.run([*mrcosim, *client], env=env_sched, capture_output=True, text=True, timeout=240)
         assert done.returncode == 0, done.stderr[-2000:]
         assert f"on the Dask scheduler at {address}" in done.stderr and "warning" not in done.stderr
+        # the same credentials from the Dask configuration instead of the options (one point)
+        config = {"DASK_DISTRIBUTED__COMM__REQUIRE_ENCRYPTION": "True",
+                  "DASK_DISTRIBUTED__COMM__TLS__CA_FILE": str(certs / "ca.pem"),
+                  "DASK_DISTRIBUTED__COMM__TLS__CLIENT__CERT": str(certs / "client.pem"),
+                  "DASK_DISTRIBUTED__COMM__TLS__CLIENT__KEY": str(certs / "client.key")}
+        one = sweep_file(tmp_path, cases=["passive"], seeds=[2], grid={MS: [400.0]}, name="one.toml")
+        by_config = subprocess.run([str(bin_dir / "mrcosim"), "sweep", str(one), "--out", str(tmp_path / "one"),
+                                    "--fmu-dir", str(fmu_dir)], env={**env_sched, **config},
+                                   capture_output=True, text=True, timeout=240)
+        assert by_config.returncode == 0, by_config.stderr[-2000:]
     finally:
         for p in reversed(procs):
             try:
