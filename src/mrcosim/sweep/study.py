@@ -101,18 +101,20 @@ def record_of(point: SweepPoint, task: PointTask, result: dict) -> dict:
 
 def run_sweep(sweep: Sweep, out: Path, *, workers: int | None = None, scheduler: str | None = None,
               client=None, series: bool = False, progress: bool = True, fmu_dir=None, plots: bool = True,
-              log=None) -> SweepOutcome:
+              log=None, engine_options: dict | None = None) -> SweepOutcome:
     """Run the sweep's missing points, then write the table and plots (also after Ctrl-C); a folder that
-    cannot take them is a results.OutputError, before anything runs."""
+    cannot take them is a results.OutputError, before anything runs. ``engine_options``: more keywords
+    of ``Engine`` (security, dashboard)."""
     start = time.perf_counter()
     out = Path(out)
     check_output(out, "sweep")
     with study_output(out, "sweep", sweep.scenario.name):
         return _run_sweep(sweep, out, start, workers=workers, scheduler=scheduler, client=client, series=series,
-                          progress=progress, fmu_dir=fmu_dir, plots=plots, log=log)
+                          progress=progress, fmu_dir=fmu_dir, plots=plots, log=log, engine_options=engine_options)
 
 
-def _run_sweep(sweep, out, start, *, workers, scheduler, client, series, progress, fmu_dir, plots, log):
+def _run_sweep(sweep, out, start, *, workers, scheduler, client, series, progress, fmu_dir, plots, log,
+               engine_options):
     bundle, system_file = bundle_for(sweep.scenario, fmu_dir)
     pairs = make_tasks(sweep, bundle, system_file, series)
     store = Store(out)
@@ -147,7 +149,7 @@ def _run_sweep(sweep, out, start, *, workers, scheduler, client, series, progres
         bar = tqdm(total=len(todo), unit="point", desc=sweep.scenario.name, disable=None, smoothing=0.1)
     try:
         if todo:
-            with Engine(workers, scheduler, client=client) as engine:
+            with Engine(workers, scheduler, client=client, **(engine_options or {})) as engine:
                 if log:
                     log(f"{len(todo)} point(s) to run ({outcome.skipped} already done) on {engine.describe()}")
                 engine.map([t for _, t in todo], bundle, on_result, bar)

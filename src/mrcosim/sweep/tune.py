@@ -379,17 +379,18 @@ def _stats(values) -> tuple[float, float]:
 
 
 def tune(spec: TuneSpec, out: Path, *, workers: int | None = None, scheduler: str | None = None, client=None,
-         fmu_dir=None, progress: bool = True, log=print) -> dict:
+         fmu_dir=None, progress: bool = True, log=print, engine_options: dict | None = None) -> dict:
     """Search on the training seeds, then report baseline, untuned and tuned on train and test seeds; the
-    folder ``out`` is protected as a sweep's is (results.study_output)."""
+    folder ``out`` is protected as a sweep's is (results.study_output). ``engine_options``: more keywords
+    of ``Engine`` (security, dashboard)."""
     start = time.perf_counter()
     out = Path(out)
     check_output(out, "tune")
     with study_output(out, "tune", spec.train.scenario.name):
-        return _tune(spec, out, start, workers, scheduler, client, fmu_dir, progress, log)
+        return _tune(spec, out, start, workers, scheduler, client, fmu_dir, progress, log, engine_options)
 
 
-def _tune(spec, out, start, workers, scheduler, client, fmu_dir, progress, log) -> dict:
+def _tune(spec, out, start, workers, scheduler, client, fmu_dir, progress, log, engine_options) -> dict:
     bundle, system_file = bundle_for(spec.train.scenario, fmu_dir)
     store = Store(out, "tune")
     digits = spec.digits
@@ -410,7 +411,7 @@ def _tune(spec, out, start, workers, scheduler, client, fmu_dir, progress, log) 
             c[p.key] = rounded(p.decode(float(xi)), p)
         return c
 
-    with Engine(workers, scheduler, client=client) as engine:
+    with Engine(workers, scheduler, client=client, **(engine_options or {})) as engine:
         log(f"tuning case '{spec.case}' on seeds {spec.train_seeds} against '{spec.baseline}', on "
             f"{engine.describe()}")
         ev = Evaluator(engine, store, bundle, system_file, progress)
