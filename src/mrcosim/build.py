@@ -119,6 +119,21 @@ def _initial(var) -> str | None:
     return None
 
 
+DEFAULT_EXPERIMENT = {"startTime": "0.0", "stopTime": "1.0", "stepSize": "0.001"}
+
+
+def unit_definitions(root: Element, spec: ComponentSpec) -> None:
+    """<UnitDefinitions> of the spec's units (the same element in FMI 2.0 and 3.0)."""
+    units = sorted({v.unit for v in spec.variables if v.unit})
+    unknown = [u for u in units if u not in UNITS]
+    if unknown:
+        raise BuildError(f"{spec.name}: units {unknown} are not in mrcosim.spec.UNITS")
+    unit_defs = SubElement(root, "UnitDefinitions")
+    for unit in units:
+        SubElement(SubElement(unit_defs, "Unit", {"name": unit}), "BaseUnit",
+                   {k: str(e) for k, e in UNITS[unit].items()})
+
+
 def model_description(spec: ComponentSpec, guid: str, kind: str = "python", source_files: tuple[str, ...] = ()) -> bytes:
     """modelDescription.xml of ``spec``: the same variables for either kind (names, value references,
     units, descriptions, starts, dependencies); the capabilities, log categories and sources differ.
@@ -163,18 +178,11 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
         files = SubElement(cosim, "SourceFiles")
         for name in source_files:
             SubElement(files, "File", {"name": name})
-    units = sorted({v.unit for v in variables if v.unit})
-    unknown = [u for u in units if u not in UNITS]
-    if unknown:
-        raise BuildError(f"{spec.name}: units {unknown} are not in mrcosim.spec.UNITS")
-    unit_defs = SubElement(root, "UnitDefinitions")
-    for unit in units:
-        SubElement(SubElement(unit_defs, "Unit", {"name": unit}), "BaseUnit",
-                   {k: str(e) for k, e in UNITS[unit].items()})
+    unit_definitions(root, spec)
     cats = SubElement(root, "LogCategories")
     for name, text in (NATIVE_LOG_CATEGORIES if native else LOG_CATEGORIES).items():
         SubElement(cats, "Category", {"name": name, "description": text})
-    SubElement(root, "DefaultExperiment", {"startTime": "0.0", "stopTime": "1.0", "stepSize": "0.001"})
+    SubElement(root, "DefaultExperiment", DEFAULT_EXPERIMENT)
     mvars = SubElement(root, "ModelVariables")
     index = {}
     for vr, var in enumerate(variables):
@@ -468,12 +476,48 @@ def content_guid(spec: ComponentSpec, files: dict[str, bytes]) -> str:
     return str(uuid.uuid5(GUID_NAMESPACE, digest.hexdigest()))
 
 
+# ------------------------------------------------------------------ reference results (every archive)
+
+REF_DIR = "extra/org.fmi-standard.fmi-ls-ref"
+LS_NAMESPACE = "http://fmi-standard.org/fmi-ls-manifest"
+
+
+def reference_files(spec: ComponentSpec) -> dict[str, bytes]:
+    """extra/org.fmi-standard.fmi-ls-ref/ of an archive, from the cross-check reference files in
+    fmus/<Name>/ (copied, not recomputed): <Name>_out.csv (role result, as the Reference-FMUs name
+    it), <Name>_in.csv (role input) if the FMU has inputs, <Name>_ref.opt (role options: start,
+    stop, step) and the manifest fmi-ls-manifest.xml."""
+    folder = FMUS_DIR / spec.name
+    entries = [(f"{spec.name}_ref.csv", f"{spec.name}_out.csv", "text/csv", "result",
+                "Outputs at every step of the experiment in the options file (fmpy, the cross-check run)"),
+               (f"{spec.name}_in.csv", f"{spec.name}_in.csv", "text/csv", "input",
+                "Inputs of the reference run (time and one column per input)"),
+               (f"{spec.name}_ref.opt", f"{spec.name}_ref.opt", "text/plain", "options",
+                "StartTime, StopTime and StepSize of the reference run")]
+    root = Element("fmiReferences", {"xmlns:fmi-ls": LS_NAMESPACE, "fmi-ls:fmi-ls-name": "org.fmi-standard.fmi-ls-ref",
+                                     "fmi-ls:fmi-ls-version": "1.0.0-alpha.1"})
+    files = {}
+    for source, name, mime, role, text in entries:
+        path = folder / source
+        if not path.is_file():
+            if role == "input":
+                continue
+            raise BuildError(f"{spec.name}: reference file {path} is missing (mrcosim crosscheck writes it)")
+        files[f"{REF_DIR}/{name}"] = path.read_bytes()
+        SubElement(root, "Related", {"type": mime, "source": name, "role": role, "description": text})
+    indent(root, space="  ")
+    files[f"{REF_DIR}/fmi-ls-manifest.xml"] = tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
+    return files
+
+
+
 def build_python_fmu(spec: ComponentSpec, out_dir: Path) -> Path:
     """The Python flavour: pythonfmu runtime behind the FMI 2.0 guard (module docstring)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     files = _resource_files(spec)
     files.update(_binaries(spec))
+    files.update(reference_files(spec))
     guid = content_guid(spec, files)
     files[f"binaries/linux64/{spec.name}.so"] = _guard_binary(spec, guid)
     files["modelDescription.xml"] = model_description(spec, guid)
@@ -511,16 +555,45 @@ def build_fmu(spec: ComponentSpec, out_dir: Path = DEFAULT_OUT, kind: str = DEFA
     raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}")
 
 
+FMI_VERSIONS = ("2", "3")
+DEFAULT_FMI = "2"
+
+
+def fmi_dir(kind: str, fmi: str, root: Path | None = None) -> Path:
+    """Where ``mrcosim build --kind KIND --fmi V`` puts the FMUs by default: build/fmus/<kind>/ for
+    FMI 2.0 (as before), build/fmus/<kind>-fmi3/ for FMI 3.0; the same <Name>.fmu in each."""
+    return kind_dir(kind if fmi == "2" else f"{kind}-fmi{fmi}", root)
+
+
 def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind: str = DEFAULT_KIND,
-              platforms: tuple[str, ...] = NATIVE_PLATFORMS) -> list[Path]:
+              platforms: tuple[str, ...] | None = None, fmi: str = DEFAULT_FMI) -> list[Path]:
     """Build the named FMUs (default: all) of ``kind`` into ``out_dir`` (default ``kind_dir(kind)``).
 
     ``kind="all"`` builds both kinds, each into ``out_dir/<kind>`` (default build/fmus/<kind>).
+    ``fmi``: "2" (FMI 2.0 co-simulation), "3" (FMI 3.0 co-simulation, native only:
+    ``mrcosim.build_fmi3``) or "all": each version into ``out_dir/fmi<V>`` (default ``fmi_dir``).
+    ``platforms``: FMI 2.0 platforms (default NATIVE_PLATFORMS), or FMI 3.0 platform tuples.
     """
     specs = all_specs()
     unknown = sorted(set(names or []) - set(specs))
     if unknown:
         raise BuildError(f"unknown FMU(s) {unknown}; known: {sorted(specs)}")
+    if fmi == "all":
+        return [p for v in FMI_VERSIONS
+                for p in build_all(Path(out_dir) / f"fmi{v}" if out_dir is not None else None, names, kind,
+                                   platforms, v)]
+    if fmi not in FMI_VERSIONS:
+        raise BuildError(f"unknown FMI version '{fmi}'; known: {', '.join(FMI_VERSIONS)}, all")
+    if fmi == "3":
+        from . import build_fmi3
+        kind = "native" if kind == "all" else kind   # the only kind with FMI 3.0
+        if kind != "native":
+            raise BuildError(f"FMI 3.0 is built for the native kind only (the {kind} flavour's runtime, pythonfmu, "
+                             f"is FMI 2.0)")
+        out = Path(out_dir) if out_dir is not None else fmi_dir(kind, fmi)
+        tuples = platforms or tuple(build_fmi3.FMI3_PLATFORMS)
+        return [build_fmi3.build_native_fmu(specs[n], out, tuples) for n in (names or specs)]
+    platforms = platforms or NATIVE_PLATFORMS
     if kind == "all":
         return [p for k in KINDS for p in build_all(kind_dir(k, out_dir), names, k, platforms)]
     if kind not in KINDS:
@@ -577,8 +650,9 @@ def _c_files(sources: dict[str, bytes]) -> tuple[str, ...]:
     return tuple(n for n in sorted(sources) if n.endswith(".c"))
 
 
-def _compile_native(sources: dict[str, bytes], platform: str, name: str) -> bytes:
-    """The shared library of ``sources`` for ``platform``, through N4's mrcosim.native.toolchain."""
+def _compile_native(sources: dict[str, bytes], platform: str, name: str, not_compiled: tuple[str, ...] = ()) -> bytes:
+    """The shared library of ``sources`` for ``platform``, through N4's mrcosim.native.toolchain
+    (``not_compiled``: C files that another one includes)."""
     from .native import toolchain
     with tempfile.TemporaryDirectory(prefix="mrcosim-native-") as tmp:
         work = Path(tmp) / "sources"
@@ -587,7 +661,8 @@ def _compile_native(sources: dict[str, bytes], platform: str, name: str) -> byte
             (work / file_name).write_bytes(data)
         out = Path(tmp) / f"{name}{LIBRARY_SUFFIX.get(platform, '.so')}"
         try:
-            toolchain.compile_library([work / n for n in _c_files(sources)], [work], platform, out)
+            toolchain.compile_library([work / n for n in _c_files(sources) if n not in not_compiled], [work], platform,
+                                      out)
         except toolchain.ToolchainError as exc:
             raise BuildError(f"{name}: {platform} binary: {exc}") from None
         return out.read_bytes()
@@ -622,6 +697,7 @@ def build_native_fmu(spec: ComponentSpec, out_dir: Path, platforms: tuple[str, .
         readme = FMUS_DIR / spec.name / "README.md"
         if readme.is_file():
             files["documentation/README.md"] = readme.read_bytes()
+        files.update(reference_files(spec))
         return files
 
     guid = native_guid(spec, archive(ZERO_GUID))

@@ -14,11 +14,11 @@ from .errors import UserError
 
 
 def cmd_build(args) -> int:
-    from .build import DEFAULT_KIND, BuildError, build_all
+    from .build import DEFAULT_FMI, DEFAULT_KIND, BuildError, build_all
     from fmpy.validation import validate_fmu
     kind = args.kind or DEFAULT_KIND
     try:
-        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind)
+        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind, fmi=args.fmi or DEFAULT_FMI)
     except BuildError as exc:
         raise UserError(str(exc)) from None
     failed = 0
@@ -63,6 +63,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--kind", choices=("native", "python", "all"),
                    help="native: C99, no Python needed; python: the pythonfmu flavour; all: both, each into "
                         "OUT/<kind> (default: the default kind, mrcosim.build.DEFAULT_KIND)")
+    p.add_argument("--fmi", choices=("2", "3", "all"),
+                   help="FMI version: 2 (default), 3 (native only, into build/fmus/native-fmi3) or all (with --out: "
+                        "OUT/fmi2 and OUT/fmi3); the same <Name>.fmu in each folder")
     p.add_argument("--out", help="output folder (default: build/fmus/<kind>; with --kind all the parent of both)")
     p.set_defaults(func=cmd_build)
     p = sub.add_parser("catalogue", help="list the FMUs with their ports and variants")

@@ -58,10 +58,14 @@ import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
-PLATFORMS = ("linux64", "win64", "darwin64", "host")
-SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib", "host": ".so"}
+# x86_64-darwin and aarch64-darwin: one slice each (FMI 3.0 platform tuples, binaries/<tuple>/)
+PLATFORMS = ("linux64", "win64", "darwin64", "x86_64-darwin", "aarch64-darwin", "host")
+SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib", "x86_64-darwin": ".dylib",
+          "aarch64-darwin": ".dylib", "host": ".so"}
 ZIG_TARGETS = {"linux64": ("x86_64-linux-gnu.2.17",), "win64": ("x86_64-windows-gnu",),
-               "darwin64": ("x86_64-macos.10.13", "aarch64-macos.11.0")}
+               "darwin64": ("x86_64-macos.10.13", "aarch64-macos.11.0"),
+               "x86_64-darwin": ("x86_64-macos.10.13",), "aarch64-darwin": ("aarch64-macos.11.0",)}
+DARWIN = ("darwin64", "x86_64-darwin", "aarch64-darwin")
 COMMON_FLAGS = ("-std=c99", "-pedantic", "-O2", "-ffp-contract=off", "-Wall", "-Wextra", "-Werror", "-fvisibility=hidden",
                 "-g0")
 GLIBC_BASELINE = (2, 17)
@@ -123,7 +127,7 @@ def _compile_one(cc: list[str], target: str | None, sources: list[Path], include
     cmd += [*(["-shared"] if shared else []), *_flags(sources, include_dirs, defines, build_dir), "-s"]
     if platform in ("linux64", "host") and shared:
         cmd += ["-fPIC", "-Wl,-z,defs"]       # an unresolved symbol is a link error, not a load error
-    if platform == "darwin64" and shared:
+    if platform in DARWIN and shared:
         cmd += [f"-Wl,-install_name,{out.name}"]
     cmd += ["-o", str(out), *map(str, sources)]
     if platform in ("linux64", "host"):
