@@ -34,6 +34,14 @@ def native_fmu_dir(tmp_path_factory) -> Path:
 
 
 @pytest.fixture(scope="session")
+def native_fmi3_fmu_dir(tmp_path_factory) -> Path:
+    """The native flavour as FMI 3.0 co-simulation, binaries for every FMI 3.0 platform tuple."""
+    out = tmp_path_factory.mktemp("fmus-native-fmi3")
+    build_all(out, kind="native", fmi="3")
+    return out
+
+
+@pytest.fixture(scope="session")
 def fmu_dirs(fmu_dir, native_fmu_dir) -> dict[str, Path]:
     """kind -> folder with that kind's <Name>.fmu."""
     return {"python": fmu_dir, "native": native_fmu_dir}

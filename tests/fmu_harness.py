@@ -187,3 +187,71 @@ def scaled_error(a: np.ndarray, b: np.ndarray) -> float:
 
 def finite(values) -> bool:
     return all(math.isfinite(v) for v in values)
+
+
+# ------------------------------------------------------------------ FMI 3.0 co-simulation
+
+class _FMI3Calls:
+    """The FMI 2.0 calls run_sequence and the tests make, on fmpy's FMU3Slave (FMI 3.0 names)."""
+
+    def __init__(self, slave):
+        self.slave = slave
+        self._start = 0.0
+
+    def setReal(self, vr, values):
+        self.slave.setFloat64(vr, values)
+
+    def getReal(self, vr):
+        return self.slave.getFloat64(vr)
+
+    def setInteger(self, vr, values):
+        self.slave.setInt32(vr, values)
+
+    def setString(self, vr, values):
+        self.slave.setString(vr, values)
+
+    def setupExperiment(self, startTime=0.0):
+        self._start = startTime
+
+    def enterInitializationMode(self):
+        self.slave.enterInitializationMode(startTime=self._start)
+
+    def exitInitializationMode(self):
+        self.slave.exitInitializationMode()
+
+    def doStep(self, t, h):
+        self.slave.doStep(t, h)
+
+    def terminate(self):
+        self.slave.terminate()
+
+    def freeInstance(self):
+        self.slave.freeInstance()
+
+
+class Instance3(Instance):
+    """One FMI 3.0 co-simulation instance through fmpy's FMU3Slave, with Instance's interface;
+    ``messages`` are what its logMessage callback received (FMI 3.0 has no instance name in it)."""
+
+    def __init__(self, md, directory, label: str = "t", logging_on: bool = False):
+        from fmpy.fmi3 import FMU3Slave
+        self.md = md
+        self.vr = {v.name: v.valueReference for v in md.modelVariables}
+        self.types = {v.name: {"Float64": "Real", "Int32": "Integer"}.get(v.type, v.type) for v in md.modelVariables}
+        self.inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+        self.outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+        self.input_vrs = [self.vr[n] for n in self.inputs]
+        self.output_vrs = [self.vr[n] for n in self.outputs]
+        self.instance_name = f"{label}_{next(_COUNT)}"
+        self._messages: list[tuple[int, str]] = []
+        self.slave = FMU3Slave(guid=md.guid, unzipDirectory=directory,
+                               modelIdentifier=md.coSimulation.modelIdentifier, instanceName=self.instance_name)
+        self.slave.instantiate(loggingOn=logging_on, logMessage=self._log)
+        self.fmu = _FMI3Calls(self.slave)
+
+    def _log(self, env, status, category, message):
+        self._messages.append((status, message.decode("utf-8", "replace") if message else ""))
+
+    @property
+    def messages(self) -> list[tuple[int, str]]:
+        return list(self._messages)
