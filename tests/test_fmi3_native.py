@@ -28,6 +28,7 @@ from fmpy.validation import validate_fmu
 from fmu_harness import SPECS, Instance, Instance3, cases, random_inputs, resolve, run_sequence
 from mrcosim import build, build_fmi3, crosscheck
 from mrcosim.native.toolchain import binary_info
+from test_native_fmus import _crosscheck_run, road_csv  # noqa: F401 (road_csv: a fixture used here)
 
 NAMES = sorted(SPECS)
 CASES = cases()
@@ -54,14 +55,6 @@ def unzipped(native_fmu_dir, native_fmi3_fmu_dir, tmp_path_factory):
             out[version, name] = (read_model_description(str(path)),
                                   extract(str(path), unzipdir=str(root / version / name)))
     return out
-
-
-@pytest.fixture(scope="module")
-def road_csv(tmp_path_factory):
-    path = tmp_path_factory.mktemp("road-csv-fmi3") / "profile.csv"
-    rows = ["distance,height"] + [f"{0.5 * k!r},{0.01 * np.sin(0.37 * k)!r}" for k in range(400)]
-    path.write_text("\n".join(rows) + "\n", encoding="utf-8")
-    return path
 
 
 def _instance(unzipped, version, name, label="p"):
@@ -121,9 +114,21 @@ def test_fmi3_sources_name_what_to_compile(unzipped, name):
     assert all((Path(directory) / "sources" / f).is_file() for f in files)
 
 
+@pytest.mark.slow
 def test_fmi3_rebuild_is_byte_identical(native_fmi3_fmu_dir, tmp_path):
     again = build.build_all(tmp_path, ["Actuator"], fmi="3")[0]
     assert again.read_bytes() == (native_fmi3_fmu_dir / "Actuator.fmu").read_bytes()
+
+
+def test_build_cli_fmi3_writes_the_same_file_name(tmp_path, capsys):
+    from mrcosim.cli import main
+    out = tmp_path / "fmus"
+    assert main(["build", "Actuator", "--fmi", "3", "--out", str(out)]) == 0
+    assert capsys.readouterr().out.strip() == f"{out / 'Actuator.fmu'}: fmpy validate ok"
+    with zipfile.ZipFile(out / "Actuator.fmu") as zf:
+        binaries = sorted(n.split("/")[1] for n in zf.namelist() if n.startswith("binaries/") and not n.endswith("/"))
+    assert binaries == sorted(TUPLES)
+    assert read_model_description(str(out / "Actuator.fmu")).fmiVersion == "3.0"
 
 
 def test_python_flavour_has_no_fmi3(tmp_path):
@@ -149,16 +154,6 @@ def test_fmi3_equals_fmi2_on_random_inputs(unzipped, road_csv, name, label, para
     same = results["3"].tobytes() == results["2"].tobytes()
     print(f"PARITY fmi3-cs random {name} {label}: bit-identical {same}")
     assert same
-
-
-def _crosscheck_run(path, name, params):
-    from fmpy.util import read_csv, read_ref_opt_file
-    exp_dir = build.FMUS_DIR / name
-    opts = read_ref_opt_file(str(exp_dir / f"{name}_ref.opt"))
-    in_csv = exp_dir / f"{name}_in.csv"
-    signals = read_csv(str(in_csv)) if in_csv.is_file() else None
-    return simulate_fmu(str(path), start_time=opts["StartTime"], stop_time=opts["StopTime"],
-                        output_interval=opts["StepSize"], input=signals, start_values=params)
 
 
 @pytest.mark.parametrize("name,label,params", CASES, ids=CASE_IDS)
@@ -201,7 +196,9 @@ def test_fmi3_serialized_state_continues_in_a_fresh_instance(unzipped, name):
     inputs, steps = random_inputs(first.inputs, 240, seed=5)
     try:
         first.initialize(params, inputs[0] if first.inputs else None)
-        t0 = float(np.sum(steps[:120]))
+        t0 = 0.0
+        for h in steps[:120]:   # as run_sequence adds them
+            t0 += float(h)
         run_sequence(first, inputs[:120], steps[:120])
         state = first.slave.getFMUState()
         blob = first.slave.serializeFMUState(state)
@@ -228,6 +225,8 @@ def test_fmi3_messages_name_fmi3_functions(unzipped):
         inst.initialize({})
         with pytest.raises(Exception):
             inst.slave.getFloat64([9999])
+        inst.slave.reset()   # out of the error state
+        inst.initialize({})
         with pytest.raises(Exception):
             inst.slave.setFloat64([inst.vr["time"]], [1.0])
     finally:
@@ -275,31 +274,39 @@ def test_archive_ships_its_reference_results(native_fmu_dir, native_fmi3_fmu_dir
 CHECK_HOST = build_fmi3.FMI3_DIR / "fmi3_check_host.c"
 SANITIZE = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1", "-g", "-fno-omit-frame-pointer",
             "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-ffp-contract=off")
-SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:halt_on_error=1", "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
-VARIANT_CASES = [(n, label, p) for n, label, p in CASES if not label.startswith("set:")]
+SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:halt_on_error=1",
+                 "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
+# The Damper's variants in the default run (its layer calls are every FMU's); the rest slow-marked.
+VARIANT_CASES = [pytest.param(n, label, p, id=f"{n}-{label}", marks=() if n == "Damper" else pytest.mark.slow)
+                 for n, label, p in CASES if not label.startswith("set:")]
 
 
 @pytest.fixture(scope="module")
 def sanitized_hosts(unzipped, tmp_path_factory):
-    """name -> fmi3_check_host.c and the FMU's FMI 3.0 sources in one executable under ASan/UBSan."""
+    """name -> fmi3_check_host.c and the FMU's FMI 3.0 sources in one executable under ASan/UBSan
+    (compiled on first use: the default run compiles the Damper's only)."""
     import shutil
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
         pytest.fail("no C compiler (gcc) for the sanitizer runs")
-    out = {}
-    for name in NAMES:
-        _, directory = unzipped["3", name]
-        sources = Path(directory) / "sources"
-        files = [f.get("name") for f in ElementTree.parse(sources / "buildDescription.xml").getroot().iter("SourceFile")]
-        exe = tmp_path_factory.mktemp(f"asan-{name}") / "check"
-        done = subprocess.run([cc, *SANITIZE, f"-I{sources}", "-o", str(exe), str(CHECK_HOST),
-                               *(str(sources / f) for f in files), "-lm"], capture_output=True, text=True)
-        assert done.returncode == 0, done.stderr
-        out[name] = exe
-    return out
+    built = {}
+
+    def host(name: str) -> Path:
+        if name not in built:
+            _, directory = unzipped["3", name]
+            sources = Path(directory) / "sources"
+            description = ElementTree.parse(sources / "buildDescription.xml").getroot()
+            files = [f.get("name") for f in description.iter("SourceFile")]
+            exe = tmp_path_factory.mktemp(f"asan-{name}") / "check"
+            done = subprocess.run([cc, *SANITIZE, f"-I{sources}", "-o", str(exe), str(CHECK_HOST),
+                                   *(str(sources / f) for f in files), "-lm"], capture_output=True, text=True)
+            assert done.returncode == 0, done.stderr
+            built[name] = exe
+        return built[name]
+    return host
 
 
-@pytest.mark.parametrize("name,label,params", VARIANT_CASES, ids=[f"{n}-{lb}" for n, lb, _ in VARIANT_CASES])
+@pytest.mark.parametrize("name,label,params", VARIANT_CASES)
 def test_fmi3_layer_under_sanitizers(sanitized_hosts, unzipped, road_csv, name, label, params):
     import os
     from mrcosim.spec import NOMINAL_INPUTS
@@ -310,7 +317,7 @@ def test_fmi3_layer_under_sanitizers(sanitized_hosts, unzipped, road_csv, name, 
     args += [f"p:{by_name[k].valueReference}:{kind[by_name[k].type]}:{v}" for k, v in resolve(params, road_csv).items()]
     args += [f"i:{by_name[k].valueReference}:{v!r}" for k, v in NOMINAL_INPUTS.get(name, {}).items()]
     args += [f"o:{v.valueReference}" for v in md.modelVariables if v.causality == "output"]
-    done = subprocess.run([str(sanitized_hosts[name]), *args], capture_output=True, text=True, timeout=120,
+    done = subprocess.run([str(sanitized_hosts(name)), *args], capture_output=True, text=True, timeout=120,
                           env={**os.environ, **SANITIZER_ENV})
     findings = [w for w in ("AddressSanitizer", "LeakSanitizer", "runtime error:") if w in done.stderr]
     assert done.returncode == 0 and findings == [], done.stderr[-3000:]

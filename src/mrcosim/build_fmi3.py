@@ -31,7 +31,7 @@ FMI3_TYPES = {"Real": "Float64", "Integer": "Int32", "Boolean": "Boolean", "Stri
 """Spec (FMI 2.0) type -> FMI 3.0 variable element; native/fmi3/fmi3_cs.c maps the same types."""
 
 FMI3_DIR = build.NATIVE_DIR / "fmi3"
-FMI3_LAYER = ("fmi3_cs.c",)
+FMI3_LAYER = ("fmi3_cs.c", "fmi3_api.h")
 FMI3_HEADERS = ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
 # FMI 3.0 platform tuple -> mrcosim.native.toolchain platform
 FMI3_PLATFORMS = {"x86_64-linux": "linux64", "x86_64-windows": "win64", "x86_64-darwin": "x86_64-darwin",

@@ -15,14 +15,7 @@
 #include <stdlib.h>
 #include <string.h>
 
-#if defined(__GNUC__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wstrict-prototypes"
-#endif
-#include "fmi3Functions.h"
-#if defined(__GNUC__)
-#pragma GCC diagnostic pop
-#endif
+#include "fmi3_api.h"
 
 #define MAX_ITEMS 256
 

@@ -35,16 +35,7 @@
 
 #include <stdbool.h>
 
-/* fmpy's copy of the FMI 3.0.0 headers declares the preemption callbacks as "void f()" (3.0.1 says
- * "(void)"): the only lines of a standard header that -Werror refuses. */
-#if defined(__GNUC__)
-#pragma GCC diagnostic push
-#pragma GCC diagnostic ignored "-Wstrict-prototypes"
-#endif
-#include "fmi3Functions.h"
-#if defined(__GNUC__)
-#pragma GCC diagnostic pop
-#endif
+#include "fmi3_api.h"
 
 #define TIME_VR ((fmi3ValueReference)MODEL_N_VARIABLES)
 
@@ -466,7 +457,8 @@ fmi3Status fmi3GetIntervalDecimal(fmi3Instance instance, const fmi3ValueReferenc
 }
 
 fmi3Status fmi3GetIntervalFraction(fmi3Instance instance, const fmi3ValueReference vr[], size_t nvr,
-                                   fmi3UInt64 counters[], fmi3UInt64 resolutions[], fmi3IntervalQualifier qualifiers[]) {
+                                   fmi3UInt64 counters[], fmi3UInt64 resolutions[],
+                                   fmi3IntervalQualifier qualifiers[]) {
     (void)vr, (void)nvr, (void)counters, (void)resolutions, (void)qualifiers;
     NOT_DECLARED("fmi3GetIntervalFraction", "this FMU has no clocks");
 }
