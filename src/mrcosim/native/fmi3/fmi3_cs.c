@@ -57,7 +57,6 @@ static const char *const RENAMED[][2] = {
     {"fmi2GetFMUstate", "fmi3GetFMUState"}, {"fmi2SetFMUstate", "fmi3SetFMUState"},
     {"fmi2FreeFMUstate", "fmi3FreeFMUState"}, {"fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"},
     {"fmi2SerializeFMUstate", "fmi3SerializeFMUState"}, {"fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"},
-    {"fmi2GetRealStatus", "fmi3DoStep"},
 };
 
 static size_t rename_fmi2(const char *p, char *out, size_t room) {
