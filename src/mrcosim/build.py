@@ -134,6 +134,11 @@ def unit_definitions(root: Element, spec: ComponentSpec) -> None:
                    {k: str(e) for k, e in UNITS[unit].items()})
 
 
+def authorship(spec: ComponentSpec) -> dict[str, str]:
+    """The fmiModelDescription attributes FMI 2.0 and 3.0 share, in the order written."""
+    return {"description": spec.description, "author": "mrcosim", "version": __version__, "license": "MIT"}
+
+
 def model_description(spec: ComponentSpec, guid: str, kind: str = "python", source_files: tuple[str, ...] = ()) -> bytes:
     """modelDescription.xml of ``spec``: the same variables for either kind (names, value references,
     units, descriptions, starts, dependencies); the capabilities, log categories and sources differ.
@@ -152,10 +157,7 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
         "fmiVersion": "2.0",
         "modelName": spec.name,
         "guid": "{" + guid + "}",
-        "description": spec.description,
-        "author": "mrcosim",
-        "version": __version__,
-        "license": "MIT",
+        **authorship(spec),
         "generationTool": f"mrcosim {__version__} (native C99)" if native else
                           f"mrcosim {__version__} (pythonfmu {pythonfmu.__version__} runtime)",
         "variableNamingConvention": "structured",

@@ -53,10 +53,7 @@ def model_description(spec: ComponentSpec, token: str) -> bytes:
         "fmiVersion": "3.0",
         "modelName": spec.name,
         "instantiationToken": "{" + token + "}",
-        "description": spec.description,
-        "author": "mrcosim",
-        "version": __version__,
-        "license": "MIT",
+        **build.authorship(spec),
         "generationTool": f"mrcosim {__version__} (native C99, FMI 3.0 over the FMI 2.0 layer)",
         "variableNamingConvention": "structured",
     })
