@@ -35,9 +35,10 @@ def native_fmu_dir(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="session")
 def native_fmi3_fmu_dir(tmp_path_factory) -> Path:
-    """The native flavour as FMI 3.0 co-simulation, binaries for every FMI 3.0 platform tuple."""
+    """The native flavour as FMI 3.0 co-simulation, x86_64-linux binaries only (every tuple: the
+    slow tests of tests/test_fmi3_native.py and its build --fmi 3 test of one FMU)."""
     out = tmp_path_factory.mktemp("fmus-native-fmi3")
-    build_all(out, kind="native", fmi="3")
+    build_all(out, kind="native", fmi="3", platforms=("x86_64-linux",))
     return out
 
 

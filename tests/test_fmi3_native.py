@@ -95,14 +95,29 @@ def test_fmi3_declares_the_fmi2_variables(unzipped, name):
     assert deps3 == deps2 and set(deps3) <= set(by_vr.values())
 
 
-@pytest.mark.parametrize("platform", TUPLES)
-@pytest.mark.parametrize("name", NAMES)
-def test_fmi3_binaries_export_the_fmi3_api_only(unzipped, name, platform):
-    _, directory = unzipped["3", name]
+@pytest.fixture(scope="module")
+def all_tuples(tmp_path_factory):
+    """name -> unzipped FMI 3.0 archive with binaries for every platform tuple (slow tests)."""
+    out = tmp_path_factory.mktemp("fmi3-all-tuples")
+    return {p.stem: Path(extract(str(p), unzipdir=str(out / p.stem)))
+            for p in build.build_all(out / "fmus", kind="native", fmi="3")}
+
+
+def _check_exports(directory, name, platform):
     info = binary_info(Path(directory) / "binaries" / platform / f"{name}{build_fmi3.SUFFIX[platform]}")
     assert info.exports == []                       # no fmi2* symbol
     assert sorted(info.other_exports) == _standard_functions()
     assert info.architectures == [ARCH[platform]] and not info.universal
+
+
+EXPORT_CASES = [pytest.param(n, p, id=f"{n}-{p}", marks=() if p == "x86_64-linux" else pytest.mark.slow)
+                for n in NAMES for p in TUPLES]
+
+
+@pytest.mark.parametrize("name,platform", EXPORT_CASES)
+def test_fmi3_binaries_export_the_fmi3_api_only(request, unzipped, name, platform):
+    directory = unzipped["3", name][1] if platform == "x86_64-linux" else request.getfixturevalue("all_tuples")[name]
+    _check_exports(directory, name, platform)
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -114,9 +129,8 @@ def test_fmi3_sources_name_what_to_compile(unzipped, name):
     assert all((Path(directory) / "sources" / f).is_file() for f in files)
 
 
-@pytest.mark.slow
 def test_fmi3_rebuild_is_byte_identical(native_fmi3_fmu_dir, tmp_path):
-    again = build.build_all(tmp_path, ["Actuator"], fmi="3")[0]
+    again = build.build_all(tmp_path, ["Actuator"], fmi="3", platforms=("x86_64-linux",))[0]
     assert again.read_bytes() == (native_fmi3_fmu_dir / "Actuator.fmu").read_bytes()
 
 
@@ -129,6 +143,9 @@ def test_build_cli_fmi3_writes_the_same_file_name(tmp_path, capsys):
         binaries = sorted(n.split("/")[1] for n in zf.namelist() if n.startswith("binaries/") and not n.endswith("/"))
     assert binaries == sorted(TUPLES)
     assert read_model_description(str(out / "Actuator.fmu")).fmiVersion == "3.0"
+    unzipped = extract(str(out / "Actuator.fmu"), unzipdir=str(tmp_path / "unzipped"))
+    for platform in TUPLES:   # every tuple in the default run, for one FMU
+        _check_exports(unzipped, "Actuator", platform)
 
 
 def test_python_flavour_has_no_fmi3(tmp_path):
