@@ -14,12 +14,14 @@ from .errors import UserError
 
 
 def cmd_build(args) -> int:
-    from .build import DEFAULT_KIND, NATIVE_PLATFORMS, BuildError, build_all, this_platform
+    from .build import DEFAULT_FMI, DEFAULT_KIND, BuildError, build_all, this_platform
     from fmpy.validation import validate_fmu
     kind = args.kind or DEFAULT_KIND
-    platforms = tuple(dict.fromkeys(this_platform() if p == "this" else p for p in args.platform or NATIVE_PLATFORMS))
+    fmi = args.fmi or DEFAULT_FMI
+    platforms = tuple(dict.fromkeys(this_platform() if p == "this" else p for p in args.platform)) \
+        if args.platform else None
     try:
-        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind, platforms)
+        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind, platforms, fmi)
     except BuildError as exc:
         raise UserError(str(exc)) from None
     failed = 0
@@ -64,6 +66,9 @@ def make_parser() -> argparse.ArgumentParser:
     p.add_argument("--kind", choices=("native", "python", "all"),
                    help="native: C99, no Python needed; python: the pythonfmu flavour; all: both, each into "
                         "OUT/<kind> (default: the default kind, mrcosim.build.DEFAULT_KIND)")
+    p.add_argument("--fmi", choices=("2", "3", "all"),
+                   help="FMI version: 2 (default), 3 (native only, into build/fmus/native-fmi3) or all (with --out: "
+                        "OUT/fmi2 and OUT/fmi3); the same <Name>.fmu in each folder")
     p.add_argument("--out", help="output folder (default: build/fmus/<kind>; with --kind all the parent of both)")
     p.add_argument("--platform", action="append", choices=("linux64", "win64", "darwin64", "this"),
                    help="native binaries for this platform only (repeatable; 'this': the machine's own; "
