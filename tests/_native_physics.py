@@ -121,6 +121,7 @@ def declare(lib: ctypes.CDLL) -> ctypes.CDLL:
         "mrc_road_slope": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_double, c_double_p,
                                           ctypes.c_char_p, ctypes.c_size_t]),
         "mrc_road_distance": (ctypes.c_double, [ctypes.c_void_p, ctypes.c_double]),
+        "mrc_road_host_time": (ctypes.c_double, [ctypes.c_double]),
         "mrc_road_height_at": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_double, c_double_p,
                                               ctypes.c_char_p, ctypes.c_size_t]),
         "mrc_road_velocity_at": (ctypes.c_int, [ctypes.c_void_p, ctypes.c_double, c_double_p,

@@ -80,7 +80,7 @@ int model_setup(mc_instance *inst) {
         return mc_fail(inst, "%s", error);
     }
     inst->model = m;
-    m->t = mc_time(inst);
+    m->t = mrc_road_host_time(mc_time(inst));   /* the host's time on the Road's nanosecond clock (road.h) */
     /* the Python slave computes the first outputs inside its setup's error handling: same refusal */
     if (evaluate(m, m->t, &height, &velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
     m->cached = 1;
@@ -105,9 +105,9 @@ int model_outputs(mc_instance *inst) {
 int model_step(mc_instance *inst, double t, double h) {
     road_model *m = inst->model;
     char error[MRC_MESSAGE_SIZE];
-    double height, velocity;
-    if (evaluate(m, t + h, &height, &velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
-    m->t = t + h;
+    double height, velocity, t_next = mrc_road_host_time(t + h);
+    if (evaluate(m, t_next, &height, &velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
+    m->t = t_next;
     m->cached = 1;
     m->height = height;
     m->velocity = velocity;

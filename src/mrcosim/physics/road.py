@@ -63,7 +63,7 @@ Profiles (``make_road(profile, params)``)
     lazily as s grows (all points are kept, 8 bytes each, so an FMU may query
     any earlier s again). Between grid points the height is linearly
     interpolated and ``slope`` is the slope of that segment (right-continuous
-    at grid points). The derivative of filtered white noise is white, so the
+    at grid points: see "Nodes" below). The derivative of filtered white noise is white, so the
     variance of the slope grows like 1/ds: road velocity depends on
     ``iso.spatial_step`` and should not be read as a physical quantity below
     the grid scale.
@@ -94,6 +94,31 @@ Profiles (``make_road(profile, params)``)
     beyond the last sample the last height is held (slope 0 in both).
     Relative paths resolve against the current working directory (an FMU
     wrapper should pass an absolute path).
+
+Nodes and the host's clock
+--------------------------
+The ``iso8608`` and ``csv`` profiles are piecewise linear: their slope jumps
+at every node (grid point, CSV sample), and at a node the slope is the one of
+the segment to the right. Two things make that choice independent of the last
+bit of the arithmetic:
+
+- ``snap_node``: a distance within ``NODE_SNAP`` (8 ulps, relative) of a node
+  is the node. s = s0 + v*t and s/ds round, so a sample that lands on a node
+  in exact arithmetic comes out 1-2 ulps either side of it (measured at 50, 56
+  and 72 km/h with 1 ms and 0.1 ms steps); without the snap, ``int(s/ds)``
+  took the segment to the left for about half of them.
+- ``host_time``: the Road FMU reads the host's communication time on a clock
+  of whole nanoseconds (libcosim's clock), t -> floor(t*1e9 + 0.5)/1e9,
+  before it converts it to a distance. Hosts count time as k*h, as t0 plus a
+  running sum of h (off by up to 1e-12 s after 10^4 steps of 1 ms), or as
+  integer nanoseconds; these agree to far better than 0.5 ns, so they give
+  the FMU the same clock reading and the Road the same outputs, bit for bit.
+  Without it the height differed by 3e-11 of its range between a running sum
+  and k*h, and the road velocity by up to 98 % at the nodes of 50 km/h.
+  The clock's own error (at most 0.5 ns of travel, 7 nm at 50 km/h) is far
+  below anything the road resolves; the profile itself (``height``,
+  ``slope``, the ``*_at`` helpers, what ``mrcosim.reference`` integrates) is
+  a continuous function of t and s as before.
 
 Parameters (``PARAMETERS`` lists key -> (default, unit, description)) are the
 Road FMU's parameter names, SI units. Keys of other variants are accepted and
@@ -128,6 +153,9 @@ __all__ = [
     "SineRoad",
     "CsvRoad",
     "make_road",
+    "host_time",
+    "snap_node",
+    "NODE_SNAP",
     "iso8608_psd",
     "filtered_noise_psd",
     "filtered_noise_variance",
@@ -191,6 +219,31 @@ def filtered_noise_variance(gd_n0: float, n00: float = N00, n0: float = N0) -> f
     a = 2.0 * math.pi * n00
     b = 2.0 * math.pi * n0 * math.sqrt(gd_n0)
     return b * b / (4.0 * a)
+
+
+NODE_SNAP = 8.0 * 2.220446049250313e-16
+"""Relative distance within which a point is a node of a piecewise-linear profile (8 ulps)."""
+
+CLOCK_RESOLUTION = 1e9
+"""Ticks per second of the clock on which the Road FMU reads host time (whole nanoseconds)."""
+_CLOCK_LIMIT = 2.0**52 / CLOCK_RESOLUTION
+
+
+def host_time(t: float) -> float:
+    """The host's communication time t (s) read on the Road's clock: the nearest whole nanosecond.
+
+    Module docstring, "Nodes and the host's clock". Non-finite t is returned as it is (the FMU refuses it), and
+    so is |t| >= 2**52 ns (52 days), where a double has no sub-nanosecond digits left to remove.
+    """
+    if not abs(t) < _CLOCK_LIMIT:
+        return t
+    return math.floor(t * CLOCK_RESOLUTION + 0.5) / CLOCK_RESOLUTION
+
+
+def snap_node(x: float) -> float:
+    """x (a distance in grid steps, >= 0) as the nearest integer when within NODE_SNAP of it, else x."""
+    n = math.floor(x + 0.5)
+    return float(n) if abs(x - n) <= NODE_SNAP * x else x
 
 
 # --------------------------------------------------------------------------- profiles
@@ -280,7 +333,7 @@ class Iso8608FilteredNoiseRoad(RoadProfile):
         return list(self._grid[:count])
 
     def _segment(self, s: float) -> tuple[int, float]:
-        x = s / self.spatial_step
+        x = snap_node(s / self.spatial_step)
         j = int(x)
         if j + 1 >= len(self._grid):
             self._extend(j + 1)
@@ -500,8 +553,15 @@ class CsvRoad(RoadProfile):
         return cls(distances, heights, speed, start_distance, source=f"csv.file '{name}'")
 
     def _segment(self, s: float) -> int:
-        """Index i of the segment [d_i, d_{i+1}) containing s; -1 before, last index after."""
-        return bisect.bisect_right(self.distances, s) - 1
+        """Index i of the segment [d_i, d_{i+1}) containing s; -1 before, last index after.
+
+        s within NODE_SNAP of d_{i+1} (relative) is at that node (module docstring, "Nodes").
+        """
+        d = self.distances
+        i = bisect.bisect_right(d, s) - 1
+        if i + 1 < len(d) and d[i + 1] - s <= NODE_SNAP * abs(d[i + 1]):
+            i += 1
+        return i
 
     def height(self, s: float) -> float:
         s = _check_s(s)

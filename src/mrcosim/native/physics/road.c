@@ -17,6 +17,8 @@
 
 static const char *const PROFILE_NAMES[] = {"iso8608", "iso8608_sines", "bump", "sine", "csv"};
 #define PROFILE_COUNT 5
+#define NODE_SNAP (8.0 * 2.220446049250313e-16)   /* road.py NODE_SNAP: 8 ulps, relative */
+#define CLOCK_RESOLUTION 1e9                      /* road.py CLOCK_RESOLUTION: ticks per second */
 
 /* ------------------------------------------------------------------ helpers */
 
@@ -269,12 +271,27 @@ static int grid_extend(MrcRoad *road, double j, char *message, size_t size)
     return 0;
 }
 
-/* road.py _segment: j = int(s/ds), frac = x - j, grid extended to j + 1. */
+/* road.py snap_node: x as the nearest integer when within NODE_SNAP of it (x >= 0, finite) */
+static double snap_node(double x)
+{
+    double n = floor(x + 0.5);
+    return fabs(x - n) <= NODE_SNAP * x ? n : x;
+}
+
+double mrc_road_host_time(double t)
+{
+    if (!(fabs(t) < 4503599627370496.0 / CLOCK_RESOLUTION))   /* road.py _CLOCK_LIMIT: 2**52 ns */
+        return t;
+    return floor(t * CLOCK_RESOLUTION + 0.5) / CLOCK_RESOLUTION;
+}
+
+/* road.py _segment: j = int(snap_node(s/ds)), frac = x - j, grid extended to j + 1. */
 static int grid_segment(MrcRoad *road, double s, size_t *j, double *frac, char *message, size_t size)
 {
     double x = s / road->spatial_step, jf;
     if (isinf(x))
         return fail(message, size, "cannot convert float infinity to integer");
+    x = snap_node(x);
     if (!(x >= 0.0))   /* s > 0 and ds > 0 make x >= 0; kept so no state makes the index below undefined */
         return fail(message, size, "road state: inconsistent grid step");
     jf = trunc(x);
@@ -1075,7 +1092,7 @@ static int check_s(double s, char *message, size_t size)
     return 0;
 }
 
-/* bisect.bisect_right(distances, s) - 1 */
+/* road.py CsvRoad._segment: bisect.bisect_right(distances, s) - 1, then a node within NODE_SNAP of s */
 static long csv_segment(const MrcRoad *road, double s)
 {
     size_t lo = 0, hi = road->samples;
@@ -1086,6 +1103,8 @@ static long csv_segment(const MrcRoad *road, double s)
         else
             lo = mid + 1;
     }
+    if (lo < road->samples && road->distances[lo] - s <= NODE_SNAP * fabs(road->distances[lo]))
+        lo++;
     return (long)lo - 1;
 }
 

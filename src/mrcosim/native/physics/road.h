@@ -104,6 +104,10 @@ void mrc_road_free(MrcRoad *road);
 int mrc_road_height(MrcRoad *road, double s, double *height, char *message, size_t message_size);
 int mrc_road_slope(MrcRoad *road, double s, double *slope, char *message, size_t message_size);
 
+/* host_time(t) of road.py: t on the Road's clock of whole nanoseconds, floor(t*1e9 + 0.5)/1e9 (t
+ * itself when not finite or past 2**52 ns); what the Road FMU converts to a distance, whatever way the host counted t. */
+double mrc_road_host_time(double t);
+
 /* distance(t) = start_distance + speed*t; height_at / velocity_at as in road.py. */
 double mrc_road_distance(const MrcRoad *road, double t);
 int mrc_road_height_at(MrcRoad *road, double t, double *height, char *message, size_t message_size);
