@@ -23,6 +23,7 @@ from mrcosim.master.cosim import ConfigurationError
 from mrcosim.master.results import TABLE_KPIS
 from mrcosim.master.run import prepare
 from mrcosim.master.scenario import ScenarioError, load_scenario
+from mrcosim.physics import control as control_physics
 from mrcosim.physics import damper as damper_physics
 from mrcosim.physics import vehicle as vehicle_physics
 
@@ -138,13 +139,23 @@ def add_trace(fmu_dir):
     return rows, model, car
 
 
-def test_controller_sees_the_acceleration_with_the_current_held_before_the_sample(add_trace):
+def test_controller_sees_the_acceleration_with_the_current_applied_at_the_sample(add_trace):
     rows, model, car = add_trace
-    held = 0.0   # A, the current before t = 0 (the Damper FMU starts at 0 A)
     for k, (x, seen, current, _) in enumerate(rows):
-        force = model.force([], x[0] - x[2], x[1] - x[3], held)
+        force = model.force([], x[0] - x[2], x[1] - x[3], current)
         assert seen == pytest.approx(vehicle_physics.body_acceleration(x, car, force), rel=1e-12, abs=1e-12), k
-        held = current
+
+
+def test_controller_output_is_the_law_of_the_previous_sample(add_trace):
+    """One sample of computation delay (mrcosim.reference): current at t_k+1 = law(inputs at t_k), and at
+    t_0 the law at rest."""
+    rows, _, _ = add_trace
+    law = control_physics.make_controller("add", {})
+    rest = control_physics.ControllerInputs(0.0, 0.0, 0.0, 0.0, 0.0)
+    expected = [law.current(rest)] + [
+        law.current(control_physics.ControllerInputs(seen, x[1], x[3], x[0] - x[2], x[1] - x[3]))
+        for x, seen, _, _ in rows[:-1]]
+    assert [current for _, _, current, _ in rows] == pytest.approx(expected, rel=0, abs=1e-15)
 
 
 def test_vehicle_steps_with_the_force_at_the_new_current(add_trace):

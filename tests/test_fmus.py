@@ -205,8 +205,11 @@ def _direct_outputs(name, variant, params, inputs, times):
         f = model.force([], inputs["suspension_deflection"], inputs["suspension_velocity"], inputs["current"])
         return {"damper_force": np.full(len(times), f)}
     if name == "Controller":
+        # one sample of computation delay: the law at rest at t = 0, the law of the (constant) inputs after
         law = control.make_controller(variant, {k: v for k, v in params.items() if k != "variant"})
-        return {"current": np.full(len(times), law.current(control.ControllerInputs(**inputs)))}
+        current = np.full(len(times), law.current(control.ControllerInputs(**inputs)))
+        current[0] = law.current(control.ControllerInputs(0.0, 0.0, 0.0, 0.0, 0.0))
+        return {"current": current}
     if name == "Road":
         profile = road.make_road(None, params)
         return {"road_height": np.array([profile.height_at(t) for t in times])}

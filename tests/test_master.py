@@ -308,14 +308,16 @@ def test_every_undelayed_connection_goes_forward_in_the_order(quarter_car):
                     f"{link.source.name} -> {dest.name} goes backwards in {quarter_car.order}"
 
 
-def test_exactly_one_loop_break_before_the_vehicle(quarter_car):
-    assert len(quarter_car.loop_breaks) == 1
-    assert "broken before Vehicle" in quarter_car.loop_breaks[0]
+def test_loops_are_broken_before_the_controller_and_the_vehicle(quarter_car):
+    assert len(quarter_car.loop_breaks) == 2
+    assert "broken before Controller" in quarter_car.loop_breaks[0]
+    assert "broken before Vehicle" in quarter_car.loop_breaks[1]
     delayed = [(link.source.name, dest.name) for dest in quarter_car.slaves.values()
                for link in dest.links if link.delayed]
-    # The Vehicle's outputs into the loop are states (no feedthrough from the damper force),
-    # so the break belongs on its damper-force inputs.
-    assert delayed == [("Damper", "Vehicle")]
+    # The Controller's current does not feed through (one sample of delay): the loop through it is
+    # broken on its inputs; what is left, Vehicle <-> Damper, on the Vehicle's damper-force inputs,
+    # whose outputs into the loop are states.
+    assert sorted(delayed) == [("Damper", "Vehicle"), ("Vehicle", "Controller")]
 
 
 def test_road_comes_first(quarter_car):
@@ -384,9 +386,14 @@ def test_controller_at_base_rate_changes_every_step(fuzzy_rates):
 
 
 def test_controller_with_step_multiple_2_holds_its_output_over_two_steps(fuzzy_rates):
-    """A controller stepped every 2 macro steps communicates at t_0, t_2, ...: its output holds between."""
+    """A controller stepped every 2 macro steps communicates at t_0, t_2, ...: its output holds between.
+
+    Its current has no feedthrough (one sample of delay): the value its doStep from t_0 to t_2 computes is
+    read, like any FMU's output after its step, from the next macro step t_1 on, and holds to t_2 (so the
+    delay is one macro step, not one controller period: the reference's multi-rate convention differs by
+    that). Before its first step: the law at rest."""
     _, multi = fuzzy_rates
-    c = multi["Controller.current"]
+    c = multi["Controller.current"][1:]
     pairs = c[: c.size - c.size % 2].reshape(-1, 2)
     np.testing.assert_array_equal(pairs[:, 0], pairs[:, 1])
     assert np.count_nonzero(np.diff(pairs[:, 0])) > 0.9 * (len(pairs) - 1)   # and it does update

@@ -214,22 +214,26 @@ def test_halving_rtol_changes_the_kpis_by_less_than_1e_5():
 
 # ---------------------------------------------------------------- sampled controller
 
-def test_controller_is_sampled_from_the_state_and_held_current():
-    """current[k] = controller(state at t_k, acceleration with the current held before t_k)."""
+def test_controller_is_sampled_from_the_state_with_one_sample_of_delay():
+    """current[k+1] = controller(state at t_k, acceleration with the current applied at t_k); current[0] is
+    the law at rest (one sample of computation delay: reference module docstring)."""
     cfg = config({"profile": "iso8608", "roughness_class": "C", "seed": 2}, {"variant": "tanh"},
                  {"variant": "skyhook_onoff"})
     r = simulate_reference(cfg, 0.5, 1e-3)
     model = damper.make_damper("tanh", damper.default_parameters("tanh"))
     controller = control.make_controller("skyhook_onoff", {})
-    held_before = np.concatenate(([0.0], r["current"][:-1]))      # initial_current = 0 A
-    recomputed = []
-    for k in range(len(r["time"])):
+    recomputed = [controller.current(control.ControllerInputs(0.0, 0.0, 0.0, 0.0, 0.0))]
+    for k in range(len(r["time"]) - 1):
         x, v = r["suspension_deflection"][k], r["suspension_velocity"][k]
-        acc = -(KS * x + model.force([], x, v, held_before[k])) / MS
+        acc = -(KS * x + model.force([], x, v, r["current"][k])) / MS
         recomputed.append(controller.current(control.ControllerInputs(
             body_acceleration=acc, body_velocity=r["body_velocity"][k], wheel_velocity=r["wheel_velocity"][k],
             suspension_deflection=x, suspension_velocity=v)))
     np.testing.assert_array_equal(r["current"], recomputed)
+    np.testing.assert_allclose(r["body_acceleration"],
+                               [-(KS * x + model.force([], x, v, i)) / MS for x, v, i in
+                                zip(r["suspension_deflection"], r["suspension_velocity"], r["current"])],
+                               rtol=1e-12, atol=1e-12)
     assert 0.2 < np.mean(r["current"] == 0.3) < 0.8        # the controller really switches
 
 

@@ -5,8 +5,9 @@
 MR damper, any controller of ``mrcosim.physics.control``) on the SAME physics objects the FMUs use
 (``road.make_road``, the damper's ``coefficients(I)``, ``control.make_controller``,
 ``metrics.kpis``) with classical RK4 on scalars at a fixed sub-step ``h = period/substeps``
-(default 1 ms / 4 = 0.25 ms); the controller is sampled every ``period`` with a zero-order hold and
-sees the body acceleration computed with the current held just before the sample, as in
+(default 1 ms / 4 = 0.25 ms); the controller is sampled every ``period`` with one sample of
+computation delay and a zero-order hold (the current it computes at t_k is applied from t_k+1 on; at
+t_0 the law at rest), and sees the body acceleration with the current applied at the sample, as in
 ``mrcosim.reference``. Stability: the stiffest rate is about 1700 1/s (0.3 A, c0 + alpha*beta =
 75 kN*s/m on the wheel), h*lambda = 0.42, far inside RK4's limit 2.8. Its accuracy against the
 monolithic reference is measured in tests/test_paper_reproduction.py and in the KPI column of
@@ -95,7 +96,8 @@ class Loop:
         eps = self.damper._eps
         tanh = math.tanh
         zs = vs = zu = vu = 0.0
-        held = 0.0
+        Inputs = control.ControllerInputs
+        held = ctrl.current(Inputs(0.0, 0.0, 0.0, 0.0, 0.0))   # the law at rest, before the first sample
         out = {k: np.empty(n_samples + 1) for k in ("time", "body_acceleration", "suspension_deflection",
                                                      "tyre_deflection", "current", "damper_force",
                                                      "body_velocity", "suspension_velocity")}
@@ -107,14 +109,11 @@ class Loop:
             f = c0 * v + k0 * x + alpha * tanh(beta * (v + nu * sx)) + f0
             return f if law is None else law(f, vs_, vu_, x, v)
 
-        Inputs = control.ControllerInputs
         for k in range(n_samples + 1):
             x, v = zs - zu, vs - vu
-            c_prev = self.coefficients(held)
-            acc_left = -(ks * x + force(c_prev, x, v, vs, vu)) / ms
-            held = ctrl.current(Inputs(acc_left, vs, vu, x, v))
             c = self.coefficients(held)
             f = force(c, x, v, vs, vu)
+            sampled = ctrl.current(Inputs(-(ks * x + f) / ms, vs, vu, x, v))
             j0 = 2 * k * substeps
             out["time"][k] = k * period
             out["body_acceleration"][k] = -(ks * x + f) / ms
@@ -155,6 +154,7 @@ class Loop:
                                   vu + s6 * (a1u + 2 * a2u + 2 * a3u + a4u))
             if not (math.isfinite(zs) and math.isfinite(zu)):
                 raise RuntimeError(f"pure loop diverged at t = {k * period} s with current {held} A")
+            held = sampled
         return out
 
     def kpis(self, columns: dict, warmup: float = WARMUP) -> dict[str, float]:

@@ -1,7 +1,9 @@
 /* Controller model: the semi-active control laws of native/physics/control.h behind the generated CONTROLLER
  * variables (the C twin of fmus/Controller/slave.py; contract: native/fmi2/model.h).
  *
- * Every law is a static map of the inputs at the communication point: no state. The continuous skyhook
+ * Every law is a static map of its inputs; the FMU samples them with one sample of computation delay
+ * (slave.py): model_step computes the current from the inputs of the communication point and the output
+ * holds it until the next step. State: that held current. The continuous skyhook
  * inverts the default 'tanh' damper (control.py SkyhookContinuous._setup reads
  * damper.default_parameters("tanh")); a native FMU has no models/ folder, so those values are compiled in
  * from damper_defaults.h, generated from the same parameter set.
@@ -15,10 +17,23 @@
 
 static const damper_tanh_params INVERSE_TANH = DAMPER_TANH_DEFAULT_PARAMS;
 
+typedef struct {
+    control_model law;
+    double held;   /* A: the output, computed by the last step (before it: the law at rest) */
+} controller_model;
+
+static int sample(mc_instance *inst, const control_model *law, const control_inputs *u, double *current) {
+    char error[MC_MESSAGE_SIZE];
+    if (control_check_inputs(u, error, sizeof error) != 0 || control_current(law, u, current, error, sizeof error) != 0)
+        return mc_fail(inst, "%s", error);
+    return MC_OK;
+}
+
 int model_setup(mc_instance *inst) {
     char error[MC_MESSAGE_SIZE];
     control_params p;
-    control_model *m = mc_alloc(inst, 1, sizeof *m);
+    control_inputs rest;   /* slave.py _AT_REST: every input at its start value, 0 */
+    controller_model *m = mc_alloc(inst, 1, sizeof *m);
     if (!m) return mc_fail(inst, "out of memory");
     inst->model = m;
     memset(&p, 0, sizeof p);
@@ -42,28 +57,29 @@ int model_setup(mc_instance *inst) {
     p.inverse.variant = DAMPER_TANH;
     p.inverse.tanh = INVERSE_TANH;
     p.inverse.lag_time_constant = DAMPER_TANH_DEFAULT_LAG_TIME_CONSTANT;
-    if (control_init(m, &p, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
-    return MC_OK;
+    if (control_init(&m->law, &p, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
+    memset(&rest, 0, sizeof rest);
+    return sample(inst, &m->law, &rest, &m->held);
 }
 
 int model_outputs(mc_instance *inst) {
-    const control_model *m = inst->model;
-    char error[MC_MESSAGE_SIZE];
+    const controller_model *m = inst->model;
+    mc_set_real(inst, VR_current, m->held);
+    return MC_OK;
+}
+
+int model_step(mc_instance *inst, double t, double h) {
+    controller_model *m = inst->model;
     double current;
     control_inputs u;
+    (void)t, (void)h;
     u.body_acceleration = mc_real(inst, VR_body_acceleration);
     u.body_velocity = mc_real(inst, VR_body_velocity);
     u.wheel_velocity = mc_real(inst, VR_wheel_velocity);
     u.suspension_deflection = mc_real(inst, VR_suspension_deflection);
     u.suspension_velocity = mc_real(inst, VR_suspension_velocity);
-    if (control_check_inputs(&u, error, sizeof error) != 0 || control_current(m, &u, &current, error, sizeof error) != 0)
-        return mc_fail(inst, "%s", error);
-    mc_set_real(inst, VR_current, current);
-    return MC_OK;
-}
-
-int model_step(mc_instance *inst, double t, double h) {
-    (void)inst, (void)t, (void)h;   /* a static map of the inputs at the communication point */
+    if (sample(inst, &m->law, &u, &current) != MC_OK) return MC_ERROR;
+    m->held = current;   /* a refused step keeps the state */
     return MC_OK;
 }
 
@@ -73,16 +89,22 @@ void model_free(mc_instance *inst) {
 }
 
 size_t model_state_size(const mc_instance *inst) {
-    (void)inst;
-    return 0;
+    const controller_model *m = inst->model;
+    return sizeof m->held;
 }
 
 void model_state_save(const mc_instance *inst, void *buffer) {
-    (void)inst, (void)buffer;
+    const controller_model *m = inst->model;
+    memcpy(buffer, &m->held, sizeof m->held);
 }
 
 int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
-    (void)buffer;
-    if (size != 0) return mc_fail(inst, "FMU state of %zu bytes, expected 0 (the controller has no state)", size);
+    controller_model *m = inst->model;
+    double held;
+    if (size != sizeof held) return mc_fail(inst, "FMU state of %zu bytes, expected %zu", size, sizeof held);
+    memcpy(&held, buffer, sizeof held);
+    if (!(held >= m->law.i_min && held <= m->law.i_max))   /* not what any step of this instance makes */
+        return mc_fail(inst, "FMU state: held current %g A outside [i_min, i_max]", held);
+    m->held = held;
     return MC_OK;
 }

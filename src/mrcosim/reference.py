@@ -27,27 +27,33 @@ first-order hold, an approximation this reference does not make).
 
 Sampled controller (a hybrid system)
 ------------------------------------
-The controller is sampled with period ``LoopConfig.controller_period`` (s):
-at ``t_k = k*period`` it computes ``I_k = controller.current(u_k)`` from the
-state at ``t_k`` and the current is held (zero-order hold) on
-``[t_k, t_{k+1})``, exactly what a co-simulation whose controller FMU steps
-every ``period`` does. The controller inputs at ``t_k`` are
+The controller is sampled with period ``LoopConfig.controller_period`` (s)
+and has one sample of computation delay, as an ECU has: at ``t_k = k*period``
+it samples the state and computes ``I_{k+1} = controller.current(u_k)``,
+which is applied (zero-order hold) on ``[t_{k+1}, t_{k+2})``; on ``[t_k,
+t_{k+1})`` the current ``I_k`` computed at the previous sample is held.
+Before the first sample, ``I_0`` is the law at rest (every controller input
+0; ``initial_current`` overrides it). This is exactly what a co-simulation
+does whose Controller FMU steps every ``period``: its doStep computes the
+current from the inputs of the communication point, and its output holds it
+from the end of the step on (no direct feedthrough). The controller inputs
+at ``t_k`` are
 
 * ``body_velocity = vs(t_k)``, ``wheel_velocity = vu(t_k)``,
   ``suspension_deflection = zs - zu``, ``suspension_velocity = vs - vu``;
-* ``body_acceleration`` evaluated with the damper force at the current held
-  JUST BEFORE the sample, ``I_{k-1}`` (the left limit ``zs_dd(t_k^-)``;
-  ``I_{-1} = initial_current``, default 0 A). For an algebraic damper the
-  force jumps with the current at ``t_k``, so the acceleration at ``t_k`` is
-  ambiguous; the left limit is what a master sees that exchanges values once
-  per step (the acceleration the vehicle reports at ``t_k`` was computed from
-  the force the damper produced with the previous current), and it avoids
-  the algebraic loop current -> force -> acceleration -> current. With a
-  current lag (``lag.time_constant > 0``) or Bouc-Wen's voltage filter the
-  force is continuous and the two limits agree. The co-simulation master
-  realises the same convention at its loop break (``mrcosim.master.cosim``,
-  module docstring, step 3a; tests/test_convergence.py checks it sample by
-  sample).
+* ``body_acceleration = zs_dd(t_k)`` with the damper force at the current
+  ``I_k`` applied at ``t_k``, which is known before the sample: unambiguous
+  even for an algebraic damper, whose force jumps with the current.
+
+Why the delay (issue 14): without it the controller's current depends
+directly on the body acceleration, which depends directly on the damper
+force, which depends directly on the current: an algebraic loop. Our master
+broke it by giving the controller the acceleration with the previous
+current, but an importer that sees the loop in the FMUs' ModelStructure
+solves it iteratively at every step (OMSimulator's default KINSOL solver
+failed 2364 times on the fuzzy loop and diverged). With the delay no output
+of the loop feeds through to it, and every host runs the same equations.
+Its cost on the KPIs is measured in docs/convergence.md.
 
 The integrator is restarted at every sample instant (the right-hand side
 jumps there), i.e. one ``scipy.integrate.solve_ivp`` call per smooth piece.
@@ -116,8 +122,9 @@ On the grid ``t = k*output_interval``, ``k = 0..stop_time/output_interval``:
 ``suspension_deflection`` (m), ``suspension_velocity`` (m/s),
 ``tyre_deflection`` (m, zu - zr), ``damper_force`` (N) and ``current`` (A).
 ``current[k]`` is the controller's output at ``t_k`` (the current held on
-``[t_k, t_k + period)``) and ``damper_force`` and ``body_acceleration`` are
-computed from the state at ``t_k`` with that current (right limits).
+``[t_k, t_k + period)``, computed at the previous sample) and
+``damper_force`` and ``body_acceleration`` are computed from the state at
+``t_k`` with that current.
 
 Configuration dictionaries take the FMU parameter names; keys left out take
 the defaults (vehicle ``PARAMETERS``, the damper variant's default set, the
@@ -310,7 +317,7 @@ def _initial_state(loop: _Loop, initial_state, initial_current: float) -> np.nda
 
 def simulate_reference(config: LoopConfig, stop_time: float, output_interval: float, *,
                        rtol: float = 1e-8, atol: float = 1e-10, method: str = "Radau",
-                       initial_state=None, initial_current: float = 0.0,
+                       initial_state=None, initial_current: float | None = None,
                        merge_constant_current: bool = True) -> dict[str, np.ndarray]:
     """Integrate the closed loop of ``config`` from t = 0 to ``stop_time`` (s).
 
@@ -321,9 +328,9 @@ def simulate_reference(config: LoopConfig, stop_time: float, output_interval: fl
     initial_state: [zs, vs, zu, vu] (m, m/s, m, m/s), optionally followed by the
         damper states; default rest at 0. Damper states not given come from
         ``damper.initial_state(zs - zu, initial_current)``.
-    initial_current: A, the current held before t = 0 (I_{-1} in the module
-        docstring): it sets the body acceleration the controller sees at t = 0
-        and the damper's initial state.
+    initial_current: A, the current held on [0, period) (I_0 in the module
+        docstring) and the damper's initial state; default None: the law at
+        rest, what the Controller FMU outputs before its first step.
     merge_constant_current: restart the integrator only at output times and
         road kinks when the controller is "passive" (see the module docstring).
 
@@ -342,6 +349,8 @@ def simulate_reference(config: LoopConfig, stop_time: float, output_interval: fl
     if method not in ("Radau", "BDF"):
         raise ValueError(f"method must be 'Radau' or 'BDF' (an implicit method: the loop is stiff), "
                          f"got {method!r}")
+    if initial_current is None:
+        initial_current = loop.controller.current(control.ControllerInputs(0.0, 0.0, 0.0, 0.0, 0.0))
     if isinstance(initial_current, bool) or not isinstance(initial_current, (int, float)) or not (
             math.isfinite(initial_current) and initial_current >= 0.0):
         raise ValueError(f"initial_current must be a finite number >= 0 A, got {initial_current!r}")
@@ -370,11 +379,11 @@ def simulate_reference(config: LoopConfig, stop_time: float, output_interval: fl
 
     for k in range(0, n_samples + 1, stride):
         t = k * period
-        held = loop.controller.current(_controller_inputs(loop, y, held))
         if k % samples_per_output == 0:
             record(k // samples_per_output, t, held)
         if k == n_samples:
             break
+        sampled = loop.controller.current(_controller_inputs(loop, y, held))
         t_next = (k + stride) * period
         rhs.current = held
         kinks = _road_kinks(loop.road, t + _MIN_PIECE, t_next - _MIN_PIECE)
@@ -387,4 +396,5 @@ def simulate_reference(config: LoopConfig, stop_time: float, output_interval: fl
             y = sol.y[:, -1]
             if len(sol.t) > 1:
                 first_step = float(sol.t[-1] - sol.t[-2])
+        held = sampled
     return out

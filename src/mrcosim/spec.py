@@ -253,9 +253,6 @@ DAMPER = ComponentSpec(
     },
 )
 
-_CONTROLLER_INPUTS = ("body_acceleration", "body_velocity", "wheel_velocity", "suspension_deflection",
-                      "suspension_velocity")
-
 CONTROLLER = ComponentSpec(
     name="Controller",
     kind="controller",
@@ -268,7 +265,9 @@ CONTROLLER = ComponentSpec(
         _in("wheel_velocity", "Unsprung-mass velocity zu_d", "m/s"),
         _in("suspension_deflection", "Suspension deflection zs - zu", "m"),
         _in("suspension_velocity", "Suspension velocity zs_d - zu_d", "m/s"),
-        _out("current", "Commanded damper coil current, in [i_min, i_max]", "A", depends_on=_CONTROLLER_INPUTS),
+        _out("current", "Commanded damper coil current, in [i_min, i_max]: the law of the inputs set before the "
+                        "last doStep (one sample of computation delay, no direct feedthrough; before the first "
+                        "step the law at rest, every input 0)", "A"),
     ),
     parameters=lambda: control.PARAMETERS,
     variant_key="variant",

@@ -21,12 +21,15 @@ Call order (one run):
       other inputs of the previous communication point; (iii) the inputs at
       the loop breaks are set once more, so that every input is consistent
       at t_k when the FMUs step and when the recorder reads.
-      For the quarter car (loop broken before the Vehicle) this is the
-      sampled-controller convention of ``mrcosim.reference``: the
-      controller at t_k sees the state at t_k and the body acceleration
-      with the damper force at the state of t_k and the current held
-      before t_k; the Vehicle then steps, and the recorder reads, with the
-      force at the new current.
+      For the quarter car the loops (found between FMUs, whatever feeds
+      through) are broken before the Controller, whose current does not
+      feed through from its inputs (one sample of computation delay,
+      ``mrcosim.reference``), and before the Vehicle: the Damper takes the
+      current the Controller computed in its previous step, the Vehicle
+      the force at the state of t_k with it, and after (iii) the
+      Controller steps with the state and the body acceleration of t_k at
+      that force: the reference's convention, with no variable-level
+      algebraic loop for (i) to approximate.
    b. observers (the recorder) read values at t_k;
    c. ``step()``: Jacobi: every FMU due at t_k steps with the inputs of (a).
       Gauss-Seidel: FMUs step one after the other in ``order`` (FMUs with
@@ -97,12 +100,14 @@ ctypes function pointers (``FMU2Slave._functions``), called without fmpy's
 argument conversion with ctypes arguments made once (``_untyped``): value
 reference and value arrays per call, the instance, the counts; each returned
 status is compared with fmi2Warning, no exception handling per call. FMI calls per macro step for the quarter car
-(models/quarter-car.ssd, single rate; tests/test_master_plan.py counts them):
+(models/quarter-car.ssd, single rate; tests/test_master_plan.py counts them; since the Controller's
+current has no direct feedthrough (issue 14) Jacobi needs 3 fewer calls and Gauss-Seidel 4: the
+Controller's inputs are set once, after the loop; the last column was counted before that change):
 
 | coupling            | getReal | setReal | doStep | total | one call pair per link (before) |
 |---------------------|---------|---------|--------|-------|---------------------------------|
-| jacobi              | 6       | 5       | 4      | 15    | 18                              |
-| gauss-seidel        | 8       | 7       | 4      | 19    | 30                              |
+| jacobi              | 5       | 3       | 4      | 12    | 18                              |
+| gauss-seidel        | 7       | 4       | 4      | 15    | 30                              |
 | jacobi-transfer     | 4       | 3       | 4      | 11    | 14                              |
 | sequential-transfer | 4       | 3       | 4      | 11    | 28                              |
 
