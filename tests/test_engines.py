@@ -174,7 +174,8 @@ def test_print_plan_of_the_container_engine_lists_its_transfers(native_fmu_dir):
                "container", "--print-plan")
     assert out.returncode == 0, out.stderr
     assert "engine container (fmpy container FMU), coupling jacobi" in out.stdout
-    assert "16. Damper.damper_force_velocity_gradient -> Vehicle.damper_force_velocity_gradient" in out.stdout
+    # the last of its 24 transfers: the loop break's second pass (tests/test_exchange.py)
+    assert "24. Damper.damper_force_velocity_gradient -> Vehicle.damper_force_velocity_gradient" in out.stdout
 
 
 def test_a_sweep_set_to_the_container_engine_gives_the_masters_kpis(native_fmu_dir, tmp_path):

@@ -262,8 +262,10 @@ def test_the_default_container_transfers_in_the_masters_jacobi_order(jacobi_cont
     # the loop break: the damper force reaches the Vehicle before and after the loop is evaluated
     force = (cosim.slaves["Damper"].vr["damper_force"], cosim.slaves["Vehicle"].vr["damper_force"])
     assert sum((w[1], w[3]) == force and w[0] == "Damper" for w in written) == 2
-    # and the Damper takes the Vehicle's states first: 2 + 2 transfers more than connections
-    assert len(written) == len(cosim.system.connections) + 4
+    # and first the loop breaks' sources (the Controller, whose current does not feed through, and the
+    # Damper) take their inputs from the newest states, with the Road's, in order: 10 transfers, then
+    # the 12 connections, then the Damper's 2 again: 12 more than connections
+    assert len(written) == len(cosim.system.connections) + 12
 
 
 def test_the_default_container_is_the_masters_jacobi_after_its_start(jacobi_container, fmu_dir):
@@ -275,7 +277,8 @@ def test_the_default_container_is_the_masters_jacobi_after_its_start(jacobi_cont
     recorder = Recorder([(c, v) for _, c, v in OUTPUTS], 1)
     run_loop(cosim, recorder, round(STOP / scen.experiment.step))
     mine = recorder.columns()
-    assert result["current"][0] == 0.0 != mine["Controller.current"][0]
+    # the Controller's current before its first step is the law at rest in both (0 A for this case)
+    assert result["current"][0] == mine["Controller.current"][0] == 0.0
     for out, comp, var in OUTPUTS[:3]:
         ref = mine[f"{comp}.{var}"]
         rel = np.abs(result[out] - ref) / np.max(np.abs(ref))
