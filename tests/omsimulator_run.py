@@ -71,7 +71,8 @@ def run_classic_api(path: Path, stop: float, work: Path, log: Path, result: Path
     archive = zipfile.ZipFile(path)
     root = ET.fromstring(archive.read("SystemStructure.ssd"))
     archive.extractall(work / "archive")
-    step = float(root.find(".//{*}FixedStepAlgorithm").get("baseStepSize"))
+    algorithm = root.find(".//{*}FixedStepAlgorithm")   # the OSP annotation, else our experiment annotation
+    step = float(algorithm.get("baseStepSize") if algorithm is not None else root.find(".//{*}Experiment").get("step"))
     _check(Capi.setLogFile(str(log)), "oms_setLogFile")
     _check(Capi.setTempDirectory(str(work / "oms-temp")), "oms_setTempDirectory")
     _check(Capi.newModel("m"), "oms_newModel")
