@@ -118,7 +118,7 @@ def test_the_container_engine_records_inputs_and_outputs_only(native_fmu_dir):
 
 
 def test_an_unknown_engine_is_one_error_naming_the_key():
-    with pytest.raises(ScenarioError, match=r"experiment\.engine': expected one of master, container, got 'rust'"):
+    with pytest.raises(ScenarioError, match=r"experiment\.engine': expected one of compiled, master, container, got 'rust'"):
         load_scenario(SCENARIOS / "paper-table4.toml", ['experiment.engine="rust"'])
 
 

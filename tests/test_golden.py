@@ -4,7 +4,8 @@ The files in tests/golden/ hold every output of every FMU at every macro step
 and the KPIs, as computed by the master and the Python-flavour FMUs of the
 commit named in tools/make_golden.py (before the lean master loop, the lazy
 FMU outputs and the scalar RK4). A speed-up must not change one bit:
-``np.array_equal``, no tolerance. The FMUs are built here from the current
+``np.array_equal``, no tolerance; on both engines, the compiled one (master/cengine.py) and the
+Python master. The FMUs are built here from the current
 sources by ``make_golden.build_fmus`` (the one place that picks the flavour).
 """
 from __future__ import annotations
@@ -41,12 +42,16 @@ def test_every_scenario_and_coupling_has_golden_results():
     assert not missing, f"no golden file for {missing}: run tools/make_golden.py at the commit its docstring names"
 
 
+@pytest.mark.parametrize("engine", ["compiled", "master"])
 @pytest.mark.parametrize("entry", RUNS, ids=_id)
-def test_results_equal_golden_bit_for_bit(entry, golden_fmus):
+def test_results_equal_golden_bit_for_bit(entry, engine, golden_fmus):
+    if engine == "compiled":   # a compiled engine that fell back to the Python master would prove nothing
+        from mrcosim.master.cengine import available
+        assert available() is None, available()
     path = make_golden.GOLDEN / make_golden.file_name(*entry)
     with np.load(path) as stored:
         golden = {k: stored[k] for k in stored.files}
-    now = make_golden.compute(*entry, golden_fmus)
+    now = make_golden.compute(*entry, golden_fmus, engine=engine)
     assert sorted(now) == sorted(golden)
     differ = []
     for key, want in golden.items():

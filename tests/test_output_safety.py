@@ -251,7 +251,9 @@ sys.exit(main(sys.argv[1:]))
 
 def hooked(mode: str, flag: Path, *args) -> subprocess.Popen:
     if args and args[0] == "run":
-        args = (*args, "--jobs", "1")   # the hooks patch the in-process loop (mrcosim run --jobs 1)
+        # the hooks patch the in-process loop (mrcosim run --jobs 1) and pace or count its progress calls, one
+        # per macro step in the Python master (the compiled engine calls it once per stretch: test_cengine.py)
+        args = (*args, "--jobs", "1", "--engine", "master")
     env = dict(os.environ, HOOK_MODE=mode, HOOK_FLAG=str(flag),
                PYTHONPATH=str(SRC) + os.pathsep + os.environ.get("PYTHONPATH", ""))
     return subprocess.Popen([sys.executable, "-c", HOOK, *map(str, args)], env=env, stdout=subprocess.PIPE,

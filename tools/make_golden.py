@@ -101,10 +101,13 @@ def _all_outputs(system_path: Path) -> tuple[str, ...]:
                  for v in specs[Path(c.fmu_name).stem].by_causality("output"))
 
 
-def scenario_for(name: str, coupling: str, multiples: dict):
+def scenario_for(name: str, coupling: str, multiples: dict, engine: str | None = None):
+    """The golden entry's scenario; ``engine``: experiment.engine (None: the scenario's, i.e. the default)."""
     path = SCENARIOS / f"{name}.toml"
     data = tomllib.loads(path.read_text(encoding="utf-8"))
     exp = data["experiment"]
+    if engine is not None:
+        exp["engine"] = engine
     exp["stop_time"] = STEPS * exp["step"]
     exp["output_interval"] = exp["step"]
     exp["warmup"] = 0.0
@@ -125,9 +128,9 @@ def scenario_for(name: str, coupling: str, multiples: dict):
     return scenario
 
 
-def compute(name: str, coupling: str, multiples: dict, fmu_dir: Path) -> dict[str, np.ndarray]:
+def compute(name: str, coupling: str, multiples: dict, fmu_dir: Path, engine: str | None = None) -> dict[str, np.ndarray]:
     """Every recorded column and KPI of every run of one golden entry, keyed as in the files."""
-    result = run(scenario_for(name, coupling, multiples), fmu_dir=fmu_dir)
+    result = run(scenario_for(name, coupling, multiples, engine), fmu_dir=fmu_dir)
     arrays = {}
     for r in result.runs:
         if not r.complete:

@@ -164,9 +164,9 @@ def register(sub) -> None:
                    help="print the FMI calls of each macro step (order, value references) and exit")
     from .scenario import ENGINES
     p.add_argument("--engine", choices=ENGINES,
-                   help="override experiment.engine: 'container' runs the same coupling inside fmpy's "
-                        "container FMU, same numbers at about a third of the cost per step "
-                        "(docs/convergence.md, section 8)")
+                   help="override experiment.engine: 'compiled' (default) runs the master's plan in C, "
+                        "'master' the Python master (the readable reference), 'container' the same coupling "
+                        "inside fmpy's container FMU; the same numbers (docs/convergence.md, section 8)")
     from ..sweep.cli import add_jobs_argument
     add_jobs_argument(p)
     p.set_defaults(func=cmd_run)

@@ -1044,6 +1044,10 @@ class Recorder:
 
 def run_loop(cosim: CoSimulation, recorder: Recorder, n_steps: int, progress=None) -> None:
     """Initialize, step n_steps macro steps while recording, terminate (always)."""
+    if getattr(cosim, "engine", None) == "compiled":   # the same plan in C (master/cengine.py)
+        from .cengine import run_compiled
+        if run_compiled(cosim, recorder, n_steps, progress):
+            return
     recorder.bind(cosim)
     cosim.initialize()
     try:

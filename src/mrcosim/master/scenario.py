@@ -19,8 +19,9 @@ component, the experiment and one or more cases::
     seeds = [1, 2, 3]             # optional: every case once per Road.seed
     check_plausibility = true     # default: stop a run whose signals leave the bounds declared with the
                                   # ports as diverged (mrcosim.spec, master/plausibility.py)
-    engine = "master"             # default; or "container": the same coupling inside fmpy's container FMU,
-                                  # same numbers, about a third of the cost per step (master/engines.py)
+    engine = "compiled"           # default: the master's plan executed in C (master/cengine.py); "master":
+                                  # the Python master, the readable reference; "container": the same coupling
+                                  # inside fmpy's container FMU (master/engines.py); all give the same numbers
     [experiment.step_multiples]   # optional multi-rate: FMU -> integer multiple of step
     Controller = 1
 
@@ -68,7 +69,7 @@ EXPERIMENT_KEYS = {"stop_time", "step", "output_interval", "warmup", "coupling",
 COMPONENT_KEYS = {"parameter_set", "parameters"}
 CASE_KEYS = {"name", "description", "components"}
 COUPLINGS = ("gauss-seidel", "jacobi", "jacobi-transfer", "sequential-transfer")  # see master/cosim.py
-ENGINES = ("master", "container")  # see master/engines.py
+ENGINES = ("compiled", "master", "container")  # see master/cengine.py, master/engines.py
 SET_MARKER = "@parameter_set"
 DEFAULT_RECORD = (
     "Road.road_height", "Vehicle.body_displacement", "Vehicle.body_velocity", "Vehicle.body_acceleration",
@@ -117,7 +118,7 @@ class Experiment:
     seeds: tuple[int, ...] | None
     step_multiples: dict[str, int]
     check_plausibility: bool = True
-    engine: str = "master"
+    engine: str = "compiled"
 
     @property
     def n_steps(self) -> int:
@@ -358,7 +359,7 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     plausibility = exp.get("check_plausibility", True)
     if not isinstance(plausibility, bool):
         raise _err(origin, "experiment.check_plausibility", f"expected true or false, got {plausibility!r}")
-    engine = exp.get("engine", "master")
+    engine = exp.get("engine", "compiled")
     if engine not in ENGINES:
         raise _err(origin, "experiment.engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")
     experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples), plausibility, engine)
