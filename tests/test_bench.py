@@ -21,7 +21,8 @@ def test_bench_quick_runs_every_engine_and_writes_json(tmp_path, fmu_dirs):
     assert proc.returncode == 0, proc.stderr[-2000:]
     data = json.loads(out.read_text())
     engines = {r["engine"] for r in data["rows"]}
-    assert {"master, python FMUs", "master, native FMUs", "pure Python loop", "C loop"} <= engines
+    assert {"master, python FMUs", "master, native FMUs", "pure Python loop", "C loop", "compiled engine, native FMUs",
+            "run(), compiled engine", "run(), master"} <= engines
     assert "baseline master" in engines or "baseline master" in data["skipped"]
     assert {r["case"] for r in data["rows"]} == {"passive", "fuzzy", "improved_fuzzy"}
     for row in data["rows"]:

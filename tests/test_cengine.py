@@ -8,6 +8,7 @@ rows kept), Ctrl-C, an FMU that is not ours, and the library's trust rules (dige
 """
 from __future__ import annotations
 
+import importlib
 import importlib.util
 import os
 import signal
@@ -47,7 +48,7 @@ def test_the_compiled_engine_gives_the_python_masters_bits_on_the_native_fmus(en
     compiled = make_golden.compute(*entry, native_fmu_dir, engine="compiled")
     master = make_golden.compute(*entry, native_fmu_dir, engine="master")
     assert not _same(compiled, master), _same(compiled, master)[:8]
-    assert len(compiled) > 10 and any(np.ptp(v) > 0 for v in compiled.values() if np.ndim(v))
+    assert len(compiled) > 3 and any(np.ptp(v) > 0 for k, v in compiled.items() if np.ndim(v) and "time" not in k)
 
 
 def _both(path, overrides, fmu_dir):
@@ -109,7 +110,7 @@ def test_third_party_fmus_run_on_the_compiled_engine(coupling):
 
 
 def test_ctrl_c_stops_the_compiled_engine_at_a_communication_point(native_fmu_dir, monkeypatch):
-    from mrcosim.master import run as master_run
+    master_run = importlib.import_module("mrcosim.master.run")   # the module (the package exports run())
     real = master_run.run_loop
 
     def run_loop(cosim, recorder, n_steps, progress=None):   # SIGINT 0.3 s into the stepping

@@ -37,6 +37,14 @@ other in this process:
     order), stepped by raw ctypes calls with one fmi2GetReal of the KPI
     outputs: the container without the master's recorder, and the accuracy
     of the plain transfer order.
+``compiled engine, native FMUs``
+    ``experiment.engine = "compiled"`` (the default, mrcosim.master.cengine): the master's plan
+    executed in C against the native FMUs' function pointers, the recorder and the plausibility
+    checks in the same loop (as ``run()`` drives it); stepping time only.
+``run(), compiled engine`` and ``run(), master``
+    the whole ``mrcosim.master.run.run`` of the case with each engine (scenario read, FMUs
+    checked and extracted, parameter ranges checked, instantiation, stepping with recording and
+    plausibility checks, KPIs; no files written), per macro step: what a user's script pays.
 ``C loop``
     the loop as one C program over the native physics
     (``monolithic_c_loop`` of tools/bench_fmus.py: tools/bench_monolith.c,
@@ -44,10 +52,11 @@ other in this process:
     histories (a speed limit, not a physics reference), so its KPI column
     is empty.
 
-Per engine and case: wall time of the stepping loop only (FMUs
+Per engine and case: wall time of the stepping loop only (the ``run()`` rows excepted; FMUs
 instantiated and initialized before the clock starts, terminated after it
 stops; initialization is reported apart), microseconds per 1 ms macro step,
-the ratio to the pure Python loop and to the C loop, the largest relative
+the ratio to the pure Python loop, to the C loop and to the Python master with the native FMUs
+(its stepping loop, or its ``run()`` for the ``run()`` rows), the largest relative
 difference of the Table 4 KPIs from the monolithic reference
 ``mrcosim.reference.simulate_reference`` (Radau, rtol 1e-8), and for the
 masters the memory per recorded sample (bytes held by the recorder per
@@ -167,6 +176,32 @@ def time_master(cosim, recorder, n_steps: int) -> dict:
     columns = {k: np.asarray(v, dtype=float) for k, v in recorder.columns().items()}
     return {"wall_time": wall, "init_time": init, "columns": columns,
             "bytes_per_sample": _recorder_bytes_per_sample(recorder)}
+
+
+def time_compiled(cosim, recorder, n_steps: int) -> dict:
+    """The compiled engine's run loop (initialize untimed, stepping with recorder and checks timed)."""
+    from mrcosim.master import cengine
+    timing = {}
+    if not cengine.run_compiled(cosim, recorder, n_steps, timing=timing):
+        raise RuntimeError(cengine.available())
+    columns = {k: np.asarray(v, dtype=float) for k, v in recorder.columns().items()}
+    return {"wall_time": timing["wall_time"], "init_time": timing["init_time"], "columns": columns,
+            "bytes_per_sample": float(recorder.bytes_per_sample)}
+
+
+def time_run(scenario, native_dir: Path, engine: str) -> dict:
+    """The whole ``run()`` of a one-case scenario on ``engine`` (no files written)."""
+    from mrcosim.master.run import run
+    one = copy.copy(scenario)
+    one.experiment = copy.copy(scenario.experiment)
+    one.experiment.engine = engine
+    start = time.perf_counter()
+    result = run(one, fmu_dir=native_dir)
+    wall = time.perf_counter() - start
+    (r,) = result.runs
+    if not r.complete:
+        raise RuntimeError(f"run() on engine {engine}: {r.error}")
+    return {"wall_time": wall, "columns": r.columns}
 
 
 def _flavour_dir(kind: str, folder=None) -> Path:
@@ -341,6 +376,18 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
                                       stop_time=exp.stop_time), recorder.variables),
             Recorder(recorder.variables, exp.record_every), n))
 
+        from mrcosim.master.cengine import available
+        if available() is None:
+            def compiled():   # a freshly prepared run: its recorder carries the plausibility checks
+                _, _, cosim_, recorder_ = prepare(one, flavour_dirs["native"])[1][0]
+                return time_compiled(cosim_, recorder_, n)
+            best("compiled engine, native FMUs", compiled)
+            for engine in ("compiled", "master"):
+                best(f"run(), {engine}" if engine == "master" else "run(), compiled engine",
+                     lambda engine=engine: time_run(one, flavour_dirs["native"], engine))
+        else:
+            skipped["compiled engine"] = available()
+
         def pure():
             start = time.perf_counter()
             columns = pure_loop.simulate(controller, seed, stop_time=exp.stop_time, period=period)
@@ -357,9 +404,13 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
                          "n_signals": None if res["columns"] is None else len(res["columns"]) - 1,
                          "max_kpi_relative_difference": None if kpis is None else
                          max(abs(kpis[k] / ref_kpis[k] - 1.0) for k in TABLE_KPIS)})
-        base = {name: engines[name]["wall_time"] for name in ("pure Python loop", "C loop") if name in engines}
+        base = {name: engines[name]["wall_time"] for name in ("pure Python loop", "C loop", "master, native FMUs",
+                                                             "run(), master") if name in engines}
         for row in rows[-len(engines):]:
             row["ratio_to_pure_python"] = row["wall_time"] / base["pure Python loop"]
+            # against the Python master measured in this process: the loop against its loop, run() against run()
+            master = "run(), master" if row["engine"].startswith("run()") else "master, native FMUs"
+            row["ratio_to_master"] = row["wall_time"] / base[master] if master in base else None
             row["ratio_to_c"] = row["wall_time"] / base["C loop"] if "C loop" in base else None
             if row["engine"].startswith("master, ") and "baseline master" in engines:
                 row["speedup_vs_baseline"] = engines["baseline master"]["wall_time"] / row["wall_time"]
@@ -372,10 +423,10 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
 def table(data: dict) -> str:
     def num(v, fmt):
         return "-" if v is None else format(v, fmt)
-    head = ["case", "engine", "us/step", "x pure Python", "x C", "x faster than baseline", "init [s]",
+    head = ["case", "engine", "us/step", "x pure Python", "x C", "x master", "x faster than baseline", "init [s]",
             "B/sample (signals)", "max KPI diff vs reference [%]"]
     rows = [[r["case"], r["engine"], f"{r['us_per_step']:.1f}", f"{r['ratio_to_pure_python']:.2f}",
-             num(r["ratio_to_c"], ".1f"), num(r.get("speedup_vs_baseline"), ".2f"), num(r["init_time"], ".2f"),
+             num(r["ratio_to_c"], ".2f"), num(r.get("ratio_to_master"), ".3f"), num(r.get("speedup_vs_baseline"), ".2f"), num(r["init_time"], ".2f"),
              "-" if r["bytes_per_sample"] is None else f"{r['bytes_per_sample']:.0f} ({r['n_signals']})",
              num(None if r["max_kpi_relative_difference"] is None else 100 * r["max_kpi_relative_difference"], ".3f")]
             for r in data["rows"]]

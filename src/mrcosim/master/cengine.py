@@ -337,17 +337,21 @@ def _say_once(text: str) -> None:
         print(f"mrcosim: {text}; running the Python master instead", file=sys.stderr)
 
 
-def run_compiled(cosim: CoSimulation, recorder, n_steps: int, progress=None) -> bool:
+def run_compiled(cosim: CoSimulation, recorder, n_steps: int, progress=None, timing: dict | None = None) -> bool:
     """``cosim.run_loop`` in C: initialize, step n_steps macro steps while recording, terminate (always).
 
-    False, after one line on stderr, if the engine is unavailable here: the caller runs the Python master."""
+    False, after one line on stderr, if the engine is unavailable here: the caller runs the Python master.
+    ``timing`` (tools/bench.py): gets ``init_time`` (initialize) and ``wall_time`` (the stepping), s."""
     try:
         lib = library()
     except EngineUnavailable as exc:
         _say_once(str(exc))
         return False
     recorder.bind(cosim)
+    began = _time.perf_counter()
     cosim.initialize()
+    if timing is not None:
+        timing["init_time"] = _time.perf_counter() - began
     counting = []
     try:
         rec = getattr(recorder, "recorder", recorder)
@@ -359,6 +363,7 @@ def run_compiled(cosim: CoSimulation, recorder, n_steps: int, progress=None) -> 
         plan = flat.plan(cosim)
         state = _State(steps_done=cosim.steps_done, propagated_at=-1, count=0)
         done, stretch = 0, 16
+        stepping = _time.perf_counter()
         while done < n_steps:
             n = min(stretch, n_steps - done)
             began = _time.perf_counter()
@@ -373,6 +378,8 @@ def run_compiled(cosim: CoSimulation, recorder, n_steps: int, progress=None) -> 
             stretch = max(1, min(1 << 20, int(n * STRETCH_SECONDS / spent) if spent > 0 else 2 * n))
         outcome = lib.mrc_engine_run(byref(plan), byref(state), 0, 1)
         _sync(cosim, rec, state)
+        if timing is not None:
+            timing["wall_time"] = _time.perf_counter() - stepping
         if outcome:
             raise _error(cosim, flat, state)
     finally:

@@ -1,7 +1,9 @@
 """Engines: what steps a prepared run (``experiment.engine`` of a scenario, ``mrcosim run --engine``).
 
-* ``"master"`` (default): ``mrcosim.master.cosim.CoSimulation``, every FMI call
-  of the coupling from Python through the planned ctypes calls.
+* ``"compiled"`` (default): the same ``CoSimulation`` and its plan, the macro steps
+  executed in C (``mrcosim.master.cengine``); the Python master where it cannot load.
+* ``"master"``: ``mrcosim.master.cosim.CoSimulation``, every FMI call
+  of the coupling from Python through the planned ctypes calls (the readable reference).
 * ``"container"``: fmpy's container FMU (Rust) around the run's own FMUs
   (``mrcosim.exchange.container``), built for the run in a scratch folder
   and stepped with ONE fmi2DoStep per macro step; the container steps the
