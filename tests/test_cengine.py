@@ -9,7 +9,6 @@ rows kept), Ctrl-C, an FMU that is not ours, and the library's trust rules (dige
 from __future__ import annotations
 
 import importlib
-import importlib.util
 import os
 import signal
 import threading
@@ -21,16 +20,10 @@ import pytest
 from mrcosim.master import cengine
 from mrcosim.master.run import RunInterrupted, run
 
+from test_golden import RUNS, _id, make_golden   # the goldens' entries and their runner (tools/make_golden.py)
+
 ROOT = Path(__file__).resolve().parents[1]
 SCENARIOS = ROOT / "scenarios"
-_spec = importlib.util.spec_from_file_location("make_golden", ROOT / "tools" / "make_golden.py")
-make_golden = importlib.util.module_from_spec(_spec)
-_spec.loader.exec_module(make_golden)
-RUNS = make_golden.golden_runs()
-
-
-def _id(entry) -> str:
-    return make_golden.file_name(*entry)[:-len(".npz")]
 
 
 @pytest.fixture(scope="module", autouse=True)

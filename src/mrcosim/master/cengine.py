@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cosim import CoSimulation, CoSimulationError, _failure
+from .cosim import CoSimulation, CoSimulationError, Recorder, _failure
 
 ENGINE_DIR = Path(__file__).resolve().parents[1] / "native" / "engine"
 SOURCE = ENGINE_DIR / "engine.c"
@@ -101,6 +101,9 @@ def build_engine(folder: Path | None = None) -> Path:
         note.write_text(digest + "\n", encoding="ascii")
         built.replace(folder / name)            # the library first: a digest never names a missing file
         note.replace(folder / (name + ".sha256"))
+    for old in folder.glob("mrcengine-*"):      # builds of earlier sources: never loaded again
+        if not old.name.startswith(name):
+            old.unlink(missing_ok=True)
     return folder / name
 
 
@@ -342,6 +345,8 @@ def run_compiled(cosim: CoSimulation, recorder, n_steps: int, progress=None, tim
 
     False, after one line on stderr, if the engine is unavailable here: the caller runs the Python master.
     ``timing`` (tools/bench.py): gets ``init_time`` (initialize) and ``wall_time`` (the stepping), s."""
+    if not isinstance(getattr(recorder, "recorder", recorder), Recorder):
+        return False   # an observer C does not know: the Python loop observes it
     try:
         lib = library()
     except EngineUnavailable as exc:

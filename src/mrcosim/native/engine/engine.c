@@ -93,6 +93,18 @@ static double clock_at(const MrcPlan *p, int64_t k) {
     return p->t0 + (double)k * p->h;
 }
 
+/* record why the loop stops; returns 1 (the callers return it at once) */
+static int fail(MrcState *s, int32_t outcome, int32_t where, int32_t index, int32_t status, int64_t mark,
+                double value) {
+    s->outcome = outcome;
+    s->where = where;
+    s->index = index;
+    s->status = status;
+    s->mark = mark;
+    s->value = value;
+    return 1;
+}
+
 static int execute(const MrcPlan *p, MrcState *s, int32_t first, int32_t last) {
     const double t = clock_at(p, s->steps_done);
     int32_t i;
@@ -109,14 +121,8 @@ static int execute(const MrcPlan *p, MrcState *s, int32_t first, int32_t last) {
                 double value = p->slot[p->fill_src[k]];
                 if (p->fill_tr[k])
                     value = value * p->fill_factor[k] + p->fill_offset[k];
-                if (!isfinite(value)) {
-                    s->outcome = MRC_NON_FINITE;
-                    s->where = AT_PLAN;
-                    s->index = i;
-                    s->status = j;
-                    s->value = value;
-                    return 1;
-                }
+                if (!isfinite(value))   /* status: the index of the value in the setReal */
+                    return fail(s, MRC_NON_FINITE, AT_PLAN, i, j, mark, value);
                 p->put[k] = value;
             }
             status = p->set_real[f](p->instance[f], p->vr + p->op_vr[i], (size_t)n, p->put + v);
@@ -124,14 +130,8 @@ static int execute(const MrcPlan *p, MrcState *s, int32_t first, int32_t last) {
             const double dt = p->libcosim_clock ? clock_at(p, s->steps_done + n) - t : p->op_dt[i];
             status = p->do_step[f](p->instance[f], t, dt, 1);
         }
-        if (status > 1) {
-            s->outcome = MRC_FMI_STATUS;
-            s->where = AT_PLAN;
-            s->index = i;
-            s->status = status;
-            s->mark = mark;
-            return 1;
-        }
+        if (status > 1)
+            return fail(s, MRC_FMI_STATUS, AT_PLAN, i, status, mark, 0.0);
     }
     return 0;
 }
@@ -141,15 +141,7 @@ static int observe_op(const MrcPlan *p, MrcState *s, int32_t i, int32_t where) {
     const int64_t mark = p->log_count[f];
     const int status = p->get_real[f](p->instance[f], p->obs_vrs + p->obs_vr[i], (size_t)p->obs_n[i],
                                       p->sample + p->obs_val[i]);
-    if (status > 1) {
-        s->outcome = MRC_FMI_STATUS;
-        s->where = where;
-        s->index = i;
-        s->status = status;
-        s->mark = mark;
-        return 1;
-    }
-    return 0;
+    return status > 1 ? fail(s, MRC_FMI_STATUS, where, i, status, mark, 0.0) : 0;
 }
 
 static int check_bounds(const MrcPlan *p, MrcState *s, int32_t after) {
@@ -157,12 +149,8 @@ static int check_bounds(const MrcPlan *p, MrcState *s, int32_t after) {
     for (b = 0; b < p->n_bounds; b++) {
         if (p->bound_after[b] != after)
             continue;
-        if (!(fabs(p->sample[p->bound_at[b]]) <= p->bound_limit[b])) {   /* NaN fails too */
-            s->outcome = MRC_DIVERGED;
-            s->index = b;
-            s->value = p->sample[p->bound_at[b]];
-            return 1;
-        }
+        if (!(fabs(p->sample[p->bound_at[b]]) <= p->bound_limit[b]))   /* NaN fails too */
+            return fail(s, MRC_DIVERGED, AT_CHECK, b, 0, 0, p->sample[p->bound_at[b]]);
     }
     return 0;
 }
@@ -175,10 +163,8 @@ static int observe(const MrcPlan *p, MrcState *s) {
     for (i = 0; i < p->n_rec_ops; i++)
         if (observe_op(p, s, i, AT_RECORD))
             return 1;
-    if (s->count >= p->capacity) {   /* the caller allocates room for every sample of its steps */
-        s->outcome = MRC_FULL;
-        return 1;
-    }
+    if (s->count >= p->capacity)   /* the caller allocates room for every sample of its steps */
+        return fail(s, MRC_FULL, AT_RECORD, 0, 0, 0, 0.0);
     p->rec_time[s->count] = clock_at(p, s->steps_done);
     row = p->rec_data + s->count * (int64_t)p->n_recorded;
     for (j = 0; j < p->n_recorded; j++)
