@@ -354,9 +354,10 @@ def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_work
     out = tmp_path / "out"
     seeds = "experiment.seeds=[" + ", ".join(str(s) for s in range(2, 12)) + "]"   # 30 runs of about 0.5 s
     # SIGINT 4 s after both workers are up: some of the 30 runs (8-10 s on two workers) have finished
+    # the Python master's pace (about 0.5 s a run): the compiled engine finishes all 30 before the SIGINT
     proc, children, err = interrupt_when(["run", SCENARIOS / "paper-table4.toml", "--jobs", "2", "--fmu-dir",
-                                          native_fmu_dir, "--out", out, "--set", seeds], lambda c: len(c) >= 2,
-                                         settle=4.0)
+                                          native_fmu_dir, "--out", out, "--set", seeds, "--engine", "master"],
+                                         lambda c: len(c) >= 2, settle=4.0)
     assert children, "no worker processes"
     assert proc.returncode == 130, err[-2000:]
     assert "Traceback" not in err and "KeyboardInterrupt" not in err

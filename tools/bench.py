@@ -29,8 +29,8 @@ other in this process:
     ``experiment.engine = "container"`` (mrcosim.master.engines): fmpy's
     container FMU (Rust) around the native FMUs with the master's Jacobi
     written into its connections, one fmi2DoStep per macro step, the
-    master's recorder reading through the container: the product's fastest
-    engine (its numbers are the master's, bit for bit, tests/test_engines.py).
+    master's recorder reading through the container: the fastest engine
+    before the compiled one (its numbers are the master's, bit for bit, tests/test_engines.py).
 ``container FMU, SSD order, native FMUs``
     the container as ``mrcosim export-container`` writes it for the
     scenario's coupling set to ``sequential-transfer`` (connections in SSD
