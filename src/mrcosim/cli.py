@@ -29,12 +29,14 @@ def cmd_build(args) -> int:
         for problem in problems:
             print(f"    {problem}")
         failed += bool(problems)
-    from .master import cengine
-    try:   # the compiled engine beside the FMUs (master/cengine.py); without it runs use the Python master
-        print(f"{cengine.build_engine()}: compiled engine")
-    except Exception as exc:  # a toolchain error or a read-only package tree: say so, the FMUs are built
-        print(f"compiled engine not built ({str(exc).strip().splitlines()[0] if str(exc).strip() else exc!r}); "
-              f"runs build it on first use or use the Python master")
+    if not args.names:   # a full build: the compiled engine too (master/cengine.py), reported on stderr
+        from .master import cengine
+        try:
+            print(f"{cengine.build_engine()}: compiled engine", file=sys.stderr)
+        except Exception as exc:  # a toolchain error or a read-only package tree: the FMUs are built anyway
+            why = str(exc).strip().splitlines()[0] if str(exc).strip() else repr(exc)
+            print(f"compiled engine not built ({why}); runs build it on first use or use the Python master",
+                  file=sys.stderr)
     return 1 if failed else 0
 
 
