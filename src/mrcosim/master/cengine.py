@@ -217,7 +217,8 @@ class _Flat:
         slaves = list(cosim.slaves.values())
         self.slaves = slaves
         index = {id(s): i for i, s in enumerate(slaves)}
-        fmus = [s.fmu for s in slaves]
+        # fmpy's FMU2Slave: the Slave's own, or the one behind a small FMU interface (its ``handle``)
+        fmus = [getattr(s.fmu, "handle", s.fmu) for s in slaves]
         self.instance = np.array([f.component or 0 for f in fmus], dtype=np.uintp)
         self.fns = {name: np.array([cast(f._functions[name], c_void_p).value for f in fmus], dtype=np.uintp)
                     for name in ("fmi2GetReal", "fmi2SetReal", "fmi2DoStep")}
@@ -347,6 +348,10 @@ def run_compiled(cosim: CoSimulation, recorder, n_steps: int, progress=None, tim
     ``timing`` (tools/bench.py): gets ``init_time`` (initialize) and ``wall_time`` (the stepping), s."""
     if not isinstance(getattr(recorder, "recorder", recorder), Recorder):
         return False   # an observer C does not know: the Python loop observes it
+    newer = sorted({s.name for s in cosim.slaves.values() if getattr(s.md, "fmiVersion", "2.0") != "2.0"})
+    if newer:
+        _say_once(f"the compiled engine steps FMI 2.0 FMUs only ({', '.join(newer)}: FMI 3.0)")
+        return False
     try:
         lib = library()
     except EngineUnavailable as exc:
