@@ -30,7 +30,6 @@ FMU paths after extraction into a folder.
 from __future__ import annotations
 
 import shutil
-import tempfile
 import zipfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +37,7 @@ from pathlib import Path
 from lxml import etree
 
 from ..master import ssp
+from ..master.cosim import value_kind
 from ..master.ssp import Parameter, SystemStructureError
 
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
@@ -78,7 +78,8 @@ def _parameters(cosim, comp: str, values: dict) -> list[Parameter]:
     out = []
     for name, value in values.items():
         var = slave.var[name]
-        kind = "Integer" if var.type == "Enumeration" else var.type
+        kind = value_kind(var)
+        kind = "Integer" if kind == "Enumeration" else kind
         if kind not in ("Real", "Integer", "Boolean", "String"):
             raise ExportError(f"{comp}.{name}: type {var.type} cannot be written to an SSP parameter binding")
         out.append(Parameter(name, kind, value, var.unit if kind == "Real" else None))
@@ -194,8 +195,11 @@ def read_ssp(path, folder=None) -> SspContent:
     with zipfile.ZipFile(path) as zf:
         if "SystemStructure.ssd" not in zf.namelist():
             raise SystemStructureError(f"{path} is not an SSP archive: it has no SystemStructure.ssd")
-        folder = Path(folder) if folder else Path(tempfile.mkdtemp(prefix="mrcosim-ssp-"))
-        zf.extractall(folder)
+    from ..archive import ArchiveError, extract, extract_temp
+    try:   # checked and bounded; nothing is left if it fails
+        folder = extract(path, folder) if folder else extract_temp(path, "mrcosim-ssp-")
+    except ArchiveError as exc:
+        raise SystemStructureError(str(exc)) from None
     ssd_path = folder / "SystemStructure.ssd"
     try:
         system = ssp.read_ssd(ssd_path)

@@ -5,7 +5,7 @@
 * ``"master"``: ``mrcosim.master.cosim.CoSimulation``, every FMI call
   of the coupling from Python through the planned ctypes calls (the readable reference).
 * ``"container"``: fmpy's container FMU (Rust) around the run's own FMUs
-  (``mrcosim.exchange.container``), built for the run in a scratch folder
+  (``mrcosim.master.container``), built for the run in a scratch folder
   and stepped with ONE fmi2DoStep per macro step; the container steps the
   FMUs and transfers the connections itself, in the order of the run's
   coupling written into its connection list (``transfer_order``). Jacobi or
@@ -40,12 +40,12 @@ from __future__ import annotations
 
 import math
 import shutil
-import tempfile
-from ctypes import c_double, c_size_t, c_uint, c_void_p
+from ctypes import c_double, c_uint
 from pathlib import Path
 
-from ..exchange.container import ContainerError, transfer_order, write_container
-from .cosim import (_TRUE, ConfigurationError, CoSimulation, CoSimulationError, Slave, _failure, _untyped)
+from ..archive import scratch_dir
+from .container import ContainerError, transfer_order, write_container
+from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Slave, _failure
 
 CONTAINER_NAME = "container_fmu"   # the container's instance name (its log messages come under it)
 
@@ -96,7 +96,7 @@ class ContainerRun:
     # ------------------------------------------------------------------ run
     def initialize(self):
         cosim = self.cosim
-        self._folder = tempfile.mkdtemp(prefix="mrcosim-container-")
+        self._folder = str(scratch_dir("mrcosim-container-"))   # names its owner: a kill -9's is removed later
         try:
             path = write_container(cosim, Path(self._folder) / "QuarterCar", step=cosim.step_size,
                                    stop=cosim.stop_time, ports=True, unpacked=True,
@@ -117,8 +117,8 @@ class ContainerRun:
                         raise CoSimulationError(f"non-finite value {value!r} for input {dst.name}.{inp} from "
                                                 f"{src.name} at t = {self.time:.9g} s", dst.name, self.time)
                     slave.call("setReal", self.time, lambda: slave.fmu.setReal(target, [value]))
-            fmu = slave.fmu
-            self._step = (_untyped(fmu, "fmi2DoStep"), c_void_p(fmu.component), c_double(cosim.step_size))
+            do_step, component, tail, _ = slave.fmu.raw_step()   # the container is FMI 2.0: no flags
+            self._step = (do_step, component, c_double(cosim.step_size), tail)
         except Exception:
             self.terminate()
             raise
@@ -128,9 +128,9 @@ class ContainerRun:
         consistent at t_k."""
 
     def step(self):
-        do_step, component, h = self._step
+        do_step, component, h, tail = self._step
         mark = self.container.logged
-        status = do_step(component, c_double(self.time), h, _TRUE)
+        status = do_step(component, c_double(self.time), h, *tail)
         if status > 1:
             raise _failure(self.container, "doStep", status, self.time, mark)
         self.steps_done += 1
@@ -139,8 +139,8 @@ class ContainerRun:
     def reader(self, component: str, names: list[str], values) -> tuple:
         slave = self.container
         n = len(names)
-        return (_untyped(slave.fmu, "fmi2GetReal"), c_void_p(slave.fmu.component),
-                (c_uint * n)(*(slave.vr[f"{component}.{name}"] for name in names)), c_size_t(n), values, slave)
+        return (*slave.fmu.raw_get((c_uint * n)(*(slave.vr[f"{component}.{name}"] for name in names)), values),
+                slave)
 
     def get(self, component: str, names: list[str]) -> list[float]:
         slave = self.container

@@ -30,8 +30,7 @@ import numpy as np
 
 from .. import metrics
 from ..build import DEFAULT_OUT, all_specs, build_all
-from ..physics.limits import INT32_MAX, INT32_MIN
-from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
+from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, integer_range, run_loop, value_kind
 from .engines import ContainerRun
 from .bindings import beneath, parameter_bindings
 from .plausibility import checked_recorder
@@ -53,6 +52,7 @@ class CaseResult:
     complete: bool
     error: str | None = None
     wall_time: float = 0.0
+    kpi_errors: dict[str, str] = field(default_factory=dict)   # KPI -> why it could not be computed
 
     @property
     def label(self) -> str:
@@ -129,7 +129,7 @@ def resolve_parameters(cosim: CoSimulation, case_params: dict[str, dict[str, Val
             if var.causality not in ("parameter", "input"):
                 raise ConfigurationError(f"case '{case}': {val.origin}: {comp}.{name} is an {var.causality}; "
                                          f"only parameters and inputs take values")
-            if val.unit is not None and var.type == "Real" and val.unit != (var.unit or "1"):
+            if val.unit is not None and value_kind(var) == "Real" and val.unit != (var.unit or "1"):
                 raise ConfigurationError(f"case '{case}': {val.origin}: unit '{val.unit}' given, but "
                                          f"{comp}.{name} is in '{var.unit}' (no conversion is applied)")
             _check_type(val, var, f"case '{case}': {val.origin}: {comp}.{name}")
@@ -144,19 +144,24 @@ def resolve_parameters(cosim: CoSimulation, case_params: dict[str, dict[str, Val
 def _check_type(val: Value, var, what: str) -> None:
     """The value fits the FMU variable's type (checked before anything runs)."""
     value = val.value
-    if var.type == "Real":
+    kind = value_kind(var)
+    if kind == "Real":
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
-    elif var.type in ("Integer", "Enumeration"):
+    elif kind in ("Integer", "Enumeration"):
         ok = isinstance(value, (int, float)) and not isinstance(value, bool) and float(value).is_integer()
-    elif var.type == "Boolean":
+    elif kind == "Boolean":
         ok = isinstance(value, bool)
+    elif kind != "String":
+        raise ConfigurationError(f"{what} is a {var.type}: the master sets no value of that type")
     else:
         ok = isinstance(value, str)
     if not ok:
         raise ConfigurationError(f"{what} is {var.type}, got {value!r}")
-    if var.type in ("Integer", "Enumeration") and not INT32_MIN <= value <= INT32_MAX:
-        raise ConfigurationError(f"{what} is an FMI Integer (32-bit): {value!r} is outside "
-                                 f"[{INT32_MIN}, {INT32_MAX}] and would wrap")
+    if kind in ("Integer", "Enumeration"):
+        low, high = integer_range(var)
+        if not low <= value <= high:
+            width = "Integer (32-bit)" if var.type in ("Integer", "Enumeration") else var.type
+            raise ConfigurationError(f"{what} is an FMI {width}: {value!r} is outside [{low}, {high}] and would wrap")
 
 
 def _vehicle_constants(cosim: CoSimulation, params: dict) -> tuple[float, float]:
@@ -171,14 +176,23 @@ def _vehicle_constants(cosim: CoSimulation, params: dict) -> tuple[float, float]
     return value("kt"), (value("ms") + value("mu")) * 9.80665
 
 
-def _kpis(columns, scenario: Scenario, kt, static_load) -> dict[str, float]:
+def _kpis(columns, scenario: Scenario, kt, static_load) -> tuple[dict[str, float], dict[str, str]]:
+    """(KPIs, {KPI: why it could not be computed}) of a finished run (metrics.kpi_values)."""
     signals = {k: np.asarray(columns[v]) for k, v in KPI_SIGNALS.items() if v in columns}
     if len(signals) < len(KPI_SIGNALS):
-        return {}
+        return {}, {}
     t = np.asarray(columns["time"])
     if t.size < 2 or t[-1] <= scenario.experiment.warmup:
-        return {}
-    return metrics.kpis(t, signals, warmup=scenario.experiment.warmup, kt=kt, static_load=static_load)
+        return {}, {}
+    return metrics.kpi_values(t, signals, warmup=scenario.experiment.warmup, kt=kt, static_load=static_load)
+
+
+def kpi_error(failures: dict[str, str]) -> str:
+    """One line naming each KPI that could not be computed and why (KPIs with the same reason together)."""
+    by_reason: dict[str, list[str]] = {}
+    for name, reason in failures.items():
+        by_reason.setdefault(" ".join(reason.split()), []).append(name)
+    return "; ".join(f"KPI {', '.join(names)} not computed: {reason}" for reason, names in by_reason.items())
 
 
 def _ssd_bindings(scenario: Scenario, paths: dict) -> tuple[dict, dict]:
@@ -368,12 +382,14 @@ def _run_plans(scenario: Scenario, plans, stop: StopRequest, progress: bool) -> 
             if interrupted:
                 error = f"interrupted by the user at t = {cosim.time:.9g} s"
             columns = {k: np.asarray(v, dtype=float) for k, v in recorder.columns().items()}
-            kpis = {}
+            kpis, failures = {}, {}
             if error is None and "Vehicle" in cosim.slaves:   # KPIs are the quarter car's; a rig has none
                 kt, static = _vehicle_constants(cosim, cosim.parameters)
-                kpis = _kpis(columns, scenario, kt, static)
+                kpis, failures = _kpis(columns, scenario, kt, static)
+                if failures:   # the run finished: kept with the KPIs that could be computed, but not complete
+                    error = kpi_error(failures)
             runs.append(CaseResult(case.name, seed, cosim.parameters, columns, kpis, error is None, error,
-                                   _time.perf_counter() - start))
+                                   _time.perf_counter() - start, failures))
     finally:
         if bar is not None:
             bar.close()

@@ -108,11 +108,14 @@ import bisect
 import csv
 import io
 import math
+import os
 import random
 import re
+import stat
 from array import array
 from pathlib import Path
 
+from . import limits
 from .limits import CSV_MAX_BYTES, CSV_MAX_LINE, INT32_MAX, INT32_MIN, ROAD_MAX_POINTS
 
 __all__ = [
@@ -165,6 +168,10 @@ PARAMETERS: dict[str, tuple[object, str, str]] = {
     "csv.file": ("", "1", "path of a CSV file with columns distance,height (m)"),
 }
 """Road FMU parameters: key -> (default, unit, description)."""
+
+PARAMETER_LIMITS: dict[str, str] = {"sines.count": "ROAD_MAX_POINTS"}
+"""Integer parameter -> the mrcosim.physics.limits bound that is its maximum (each sinusoid costs what
+a grid point does, and more: 2 libm calls per output). The spec hands it to the native flavour."""
 
 _MAX_GRID_POINTS = ROAD_MAX_POINTS
 """Cap on the lazily generated grid (limits.ROAD_MAX_POINTS: 160 MB; 400 km at ds = 0.02 m)."""
@@ -404,8 +411,7 @@ def _read_rows(path, name: str) -> list[list[str]]:
     and the line or row, never the content.
     """
     try:
-        with open(path, "rb") as fh:
-            data = fh.read(CSV_MAX_BYTES + 1)
+        data = _read_regular(path, name)
     except OSError as exc:
         raise ValueError(f"csv.file '{name}': cannot read: {exc.strerror or type(exc).__name__}") from None
     if len(data) > CSV_MAX_BYTES:
@@ -428,6 +434,25 @@ def _read_rows(path, name: str) -> list[list[str]]:
 
 
 _LINE_END = re.compile(rb"\r\n|\r|\n")
+
+# Opening without blocking, then asking the opened file what it is: a FIFO would otherwise block the
+# open until a writer comes (forever) and a device such as /dev/zero is no profile; checking the
+# path first would leave a window for it to be swapped.
+_OPEN_FLAGS = os.O_RDONLY | getattr(os, "O_NONBLOCK", 0) | getattr(os, "O_NOCTTY", 0) | getattr(os, "O_BINARY", 0)
+
+
+def _read_regular(path, name: str) -> bytes:
+    """At most CSV_MAX_BYTES + 1 bytes of path, which must be a regular file."""
+    fd = os.open(path, _OPEN_FLAGS)
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise ValueError(f"csv.file '{name}': cannot read: not a regular file")
+        fh = os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
+    with fh:
+        return fh.read(CSV_MAX_BYTES + 1)
 
 
 class CsvRoad(RoadProfile):
@@ -566,8 +591,10 @@ def _roughness(params: dict) -> float:
 
 
 def _bounded(count: int, key: str) -> int:
-    if count > ROAD_MAX_POINTS:
-        raise ValueError(f"road parameter '{key}' = {count} is more than ROAD_MAX_POINTS = {ROAD_MAX_POINTS}")
+    bound = PARAMETER_LIMITS[key]
+    maximum = getattr(limits, bound)
+    if count > maximum:
+        raise ValueError(f"road parameter '{key}' = {count} is more than {bound} = {maximum}")
     return count
 
 
