@@ -32,6 +32,14 @@ def cmd_build(args) -> int:
         for problem in problems:
             print(f"    {problem}")
         failed += bool(problems)
+    if not args.names:   # a full build: the compiled engine too (master/cengine.py), reported on stderr
+        from .master import cengine
+        try:
+            print(f"{cengine.build_engine()}: compiled engine", file=sys.stderr)
+        except Exception as exc:  # a toolchain error or a read-only package tree: the FMUs are built anyway
+            why = str(exc).strip().splitlines()[0] if str(exc).strip() else repr(exc)
+            print(f"compiled engine not built ({why}); runs build it on first use or use the Python master",
+                  file=sys.stderr)
     return 1 if failed else 0
 
 
