@@ -16,6 +16,8 @@ from fmpy.fmi2 import (FMU2Slave, calloc, fmi2CallbackAllocateMemoryTYPE, fmi2Ca
 from fmpy.logging import addLoggerProxy
 
 from mrcosim.build import all_specs
+from mrcosim.master.cosim import selector_choices
+from mrcosim.spec import selector_code
 from mrcosim.physics.params import available_sets, load_parameter_set
 
 SPECS = all_specs()
@@ -55,6 +57,7 @@ class Instance:
         self.md = md
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.types = {v.name: v.type for v in md.modelVariables}
+        self.choices = selector_choices(md)   # a selector is set by its name, as the master does
         self.inputs = [v.name for v in md.modelVariables if v.causality == "input"]
         self.outputs = [v.name for v in md.modelVariables if v.causality == "output"]
         self.input_vrs = [self.vr[n] for n in self.inputs]
@@ -78,6 +81,8 @@ class Instance:
             if kind == "Real":
                 self.fmu.setReal([self.vr[name]], [float(value)])
             elif kind == "Integer":
+                if isinstance(value, str) and name in self.choices:
+                    value = selector_code(name, self.choices[name], value)
                 self.fmu.setInteger([self.vr[name]], [int(value)])
             else:
                 self.fmu.setString([self.vr[name]], [str(value)])

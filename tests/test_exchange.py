@@ -97,6 +97,10 @@ def test_archive_carries_the_built_fmus_and_the_case_parameters_read_by_fmpy(arc
             for name, value in expected.items():
                 p = params[name]
                 got = float(p.value) if p.type == "Real" else int(p.value) if p.type == "Integer" else p.value
+                choices = cosim.slaves[comp.name].choices
+                if name in choices:   # a selector travels as its Integer code (spec.SELECTOR_TYPE)
+                    assert p.type == "Integer" and choices[name][got - 1] == value, f"{comp.name}.{name}"
+                    continue
                 assert got == value, f"{comp.name}.{name}"
                 if p.type == "Real":
                     assert p.unit == cosim.slaves[comp.name].var[name].unit
@@ -190,19 +194,20 @@ def _fmpy_parameter_set(path, keep_strings: bool) -> ParameterSet:
     return pset
 
 
-def test_fmpy_ssp_cannot_set_the_string_parameters(archives, tmp_path, monkeypatch):
+def test_fmpy_ssp_applies_every_binding_the_selectors_as_integer_codes(archives):
+    # Until the selectors became Integer codes (spec.SELECTOR_TYPE), fmpy.ssp raised "Unsupported type:
+    # String" on this archive; now it takes every binding of the fuzzy case, and the fuzzy law runs.
     from fmpy.ssp.simulation import simulate_ssp
-    import tempfile
-    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))   # fmpy leaves the FMU it extracted when it raises
-    with pytest.raises(Exception, match="Unsupported type: String"):
-        simulate_ssp(str(archives["inline"]), stop_time=0.002, step_size=1e-3,
-                     parameter_set=_fmpy_parameter_set(archives["inline"], keep_strings=True))
+    pset = _fmpy_parameter_set(archives["inline"], keep_strings=True)
+    assert {p.type for p in pset.parameters} <= {"Real", "Integer"}
+    assert next(p for p in pset.parameters if p.name == "Controller.variant").value == "2"   # 2 = fuzzy
+    result = simulate_ssp(str(archives["inline"]), stop_time=1.2, step_size=1e-3, parameter_set=pset)
+    assert np.ptp(result["Controller.current"]) > 0.01   # passive (the FMU's default) would be 0 A throughout
 
 
 @pytest.fixture(scope="module")
 def passive_archive(fmu_dir, tmp_path_factory):
-    # The passive case's strings (profile, roughness class, damper and controller variants) are the FMU
-    # defaults, so fmpy.ssp can run it with the numeric parameters alone.
+    # The passive case: its selectors are the FMU defaults (passive, tanh, iso8608, class C).
     path = export_ssp(SCENARIO, "passive", out=tmp_path_factory.mktemp("p") / "passive.ssp", seed=1,
                       fmu_dir=fmu_dir, stop_time=1.5)
     content = read_ssp(path)
@@ -295,11 +300,15 @@ def test_container_exposes_the_case_parameters_and_the_loop_outputs(container, f
     for name in ("Road.speed", "Road.seed", "Road.roughness_class", "Damper.variant", "Controller.variant",
                  "Controller.fuzzy.k_velocity", "Controller.improved_fuzzy.k_acceleration", "Vehicle.ms"):
         assert variables[name].causality == "parameter", name
-    assert variables["Controller.variant"].start == "fuzzy" and variables["Road.seed"].start == str(SEED)
+    assert variables["Controller.variant"].start == "2" and variables["Road.seed"].start == str(SEED)   # 2 = fuzzy
     assert variables["Road.speed"].unit == "m/s"
     for comp, values in cosim.parameters.items():   # every value the case sets is there, at its value
         for name, value in values.items():
             start = variables[f"{comp}.{name}"].start
+            choices = cosim.slaves[comp].choices
+            if name in choices:   # a selector: its Integer code (spec.SELECTOR_TYPE)
+                assert choices[name][int(start) - 1] == value, f"{comp}.{name}"
+                continue
             assert (float(start) if isinstance(value, float) else type(value)(start)) == value, f"{comp}.{name}"
     for out, comp, var in OUTPUTS:
         assert variables[out].causality == "output"
@@ -325,7 +334,7 @@ def test_container_in_fmpy_matches_our_sequential_transfer_master_bit_for_bit(co
 
 
 def test_a_container_parameter_set_in_fmpy_reaches_the_nested_fmu(container, fmu_dir):
-    start = {"Road.speed": 20.0, "Controller.variant": "skyhook_onoff"}
+    start = {"Road.speed": 20.0, "Controller.variant": 4}   # 4 = skyhook_onoff
     result = simulate_fmu(str(container), stop_time=0.3, output_interval=1e-3, start_values=start)
     mine = _ours_sequential(fmu_dir, 0.3, ["components.Road.parameters.speed=20.0",
                                            "cases.fuzzy.components.Controller.parameters.variant=\"skyhook_onoff\""])

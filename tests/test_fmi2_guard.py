@@ -342,7 +342,7 @@ def test_every_message_has_a_declared_category(unzipped, fmu_dir):
     # logStatusError; messages without a category get logStatus<status>.
     inst = Instance(unzipped, "Road")
     try:
-        inst.fmu.setString([inst.vr["roughness_class"]], ["Z"])
+        inst.fmu.setInteger([inst.vr["roughness_class"]], [9])
         inst.fmu.enterInitializationMode()
         assert inst.status(inst.fmu.exitInitializationMode) == ERROR
         assert inst.categories() == ["logStatusError", "logStatusError"]
@@ -357,12 +357,12 @@ def test_every_message_has_a_declared_category(unzipped, fmu_dir):
 def test_a_string_that_is_not_utf8_is_refused_before_python(unzipped):
     inst = Instance(unzipped, "Road")
     try:
-        vrs = (ctypes.c_uint * 1)(inst.vr["roughness_class"])
+        vrs = (ctypes.c_uint * 1)(inst.vr["csv.file"])
         values = (ctypes.c_char_p * 1)(b"\xff\xfe")
         assert inst.status(inst.fmu.fmi2SetString, inst.fmu.component, vrs, 1, values) == ERROR
-        assert "the value of 'roughness_class' is not valid UTF-8" in inst.messages(ERROR)[0]
+        assert "the value of 'csv.file' is not valid UTF-8" in inst.messages(ERROR)[0]
         assert inst.status(inst.fmu.reset) == OK
-        inst.fmu.setString([inst.vr["roughness_class"]], ["D"])   # a UTF-8 value is taken
+        inst.fmu.setString([inst.vr["csv.file"]], ["D\u00e9.csv"])   # a UTF-8 value is taken (unread: iso8608)
         inst.start()
     finally:
         inst.fmu.freeInstance()

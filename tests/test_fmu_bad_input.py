@@ -26,7 +26,8 @@ from fmpy.fmi2 import FMU2Slave
 from fmu_harness import _COUNT, _LOG, logging_callbacks   # the one logger callback of the process
 from mrcosim.build import all_specs
 from mrcosim.physics import damper
-from mrcosim.spec import NOMINAL_INPUTS
+from mrcosim.master.cosim import selector_choices
+from mrcosim.spec import NOMINAL_INPUTS, selector_code
 
 SPECS = all_specs()
 ERROR, FATAL = 3, 4
@@ -50,6 +51,7 @@ class Instance:
         self.md, directory = unzipped[name]
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
         self.types = {v.name: v.type for v in self.md.modelVariables}
+        self.choices = selector_choices(self.md)   # a selector is set by its name, as the master does
         self.instance_name = f"{label}_{next(_COUNT)}"   # unique: messages are routed by it
         self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=directory,
                              modelIdentifier=self.md.coSimulation.modelIdentifier,
@@ -66,6 +68,8 @@ class Instance:
         for name, value in values.items():
             setter = {"Real": self.fmu.setReal, "Integer": self.fmu.setInteger,
                       "String": self.fmu.setString}[self.types[name]]
+            if isinstance(value, str) and name in self.choices:
+                value = selector_code(name, self.choices[name], value)
             setter([self.vr[name]], [value])
 
     def initialize(self, **values):
@@ -189,11 +193,14 @@ def test_current_inside_the_range_is_not_logged(unzipped):
 
 INVALID_PARAMETERS = [
     ("Vehicle", {"ms": -1.0}, ("'ms'", "-1.0")),
-    ("Road", {"roughness_class": "Z"}, ("'roughness_class'", "'Z'")),
-    ("Road", {"profile": "gravel"}, ("profile", "'gravel'")),
-    ("Damper", {"variant": "foo"}, ("variant", "'foo'")),
+    # a selector's code out of range (spec.SELECTOR_TYPE): a name the FMU cannot take is refused by the
+    # master before it reaches an FMU (tests/test_master.py)
+    ("Road", {"roughness_class": 9}, ("parameter 'roughness_class' = 9 is not one of", "8 = H")),
+    ("Road", {"profile": 0}, ("parameter 'profile' = 0 is not one of", "1 = iso8608")),
+    ("Damper", {"variant": 5}, ("parameter 'variant' = 5", "4 = linear")),
     ("Damper", {"variant": "linear", "linear.c": -1.0}, ("'linear.c'", "-1.0")),
-    ("Controller", {"variant": "fuzzy_logic"}, ("variant", "'fuzzy_logic'")),
+    ("Controller", {"variant": -1}, ("parameter 'variant' = -1", "9 = sh_add")),
+    ("Controller", {"fuzzy.rule_pb_pb": 4}, ("parameter 'fuzzy.rule_pb_pb' = 4", "1 = S, 2 = M, 3 = H")),
 ]
 
 
@@ -225,11 +232,11 @@ def test_a_percent_sign_in_a_message_reaches_the_host_unchanged(unzipped):
     # text as the format, so "%d" printed a stray integer. The guard doubles every '%'.
     inst = Instance(unzipped, "Road")
     try:
-        inst.set(roughness_class="50%d")
+        inst.set(**{"profile": "csv", "csv.file": "50%d.csv"})
         inst.fmu.enterInitializationMode()
         with pytest.raises(FMICallException):
             inst.fmu.exitInitializationMode()
-        assert inst.logged("'roughness_class'", "'50%d'"), inst.messages
+        assert inst.logged("50%d.csv"), inst.messages
     finally:
         inst.close(terminate=False)   # the error state allows no fmi2Terminate
 
@@ -271,14 +278,14 @@ before = sys.getrefcount(cls)
 per_instance = before - start
 for k in range(1, 4):
     fmu = instance(k)
-    fmu.setString([vr["roughness_class"]], ["Z"])
+    fmu.setInteger([vr["roughness_class"]], [9])
     fmu.enterInitializationMode()
     try:
         fmu.exitInitializationMode()
     except FMICallException as exc:
         assert exc.status == 3, exc.status
     else:
-        raise SystemExit("exitInitializationMode accepted roughness_class Z")
+        raise SystemExit("exitInitializationMode accepted roughness_class 9")
     if then == "reset":
         fmu.reset()
         fmu.setupExperiment(startTime=0.0)

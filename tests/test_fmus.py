@@ -353,6 +353,20 @@ def test_readme_has_equations_and_describes_every_variant_by_hand(name):
         assert f"`{variant}`" in written, variant
 
 
+@pytest.mark.parametrize("name", NAMES, ids=NAMES)
+def test_each_flavour_ships_documentation_written_for_it(name):
+    from mrcosim.build import OUTSIDE_PYTHON, documentation
+    spec = SPECS[name]
+    python, native = documentation(spec, "python").decode(), documentation(spec, "native").decode()
+    assert python == _readme(name)
+    section = native[native.index(OUTSIDE_PYTHON):]
+    section = section[:section.index("\n## ", len(OUTSIDE_PYTHON))]
+    assert f"native build of {name}" in section and "no Python" in section
+    assert "pythonfmu" not in section and "CPython minor version" not in section
+    assert native.replace(section, "") == python.replace(python[python.index(OUTSIDE_PYTHON):][
+        :python[python.index(OUTSIDE_PYTHON):].index("\n## ", len(OUTSIDE_PYTHON))], "")
+
+
 # ------------------------------------------------------------------ cross-check files
 
 def _has_inputs(name) -> bool:

@@ -111,7 +111,7 @@ def test_an_fmu_refuses_a_do_step_of_too_many_substeps(unzipped, name, h):  # no
     try:
         if name == "Damper":
             inst.fmu.setupExperiment(startTime=0.0)
-            inst.fmu.setString([inst.vr["variant"]], ["bouc_wen"])   # the variant with internal states
+            inst.fmu.setInteger([inst.vr["variant"]], [2])   # 2 = bouc_wen, the variant with internal states
             inst.fmu.enterInitializationMode()
             inst.fmu.exitInitializationMode()
         else:

@@ -163,7 +163,7 @@ def _fmpy_fixed_steps(fmu: Path, settings: dict, outputs: list[str], n: int, ste
                       modelIdentifier=md.coSimulation.modelIdentifier, instanceName="fmpy")
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
-    for key, value in settings.items():
+    for key, value in compliance.with_codes(md, settings).items():
         var = variables[key]
         setter = {"Real": slave.setReal, "Integer": slave.setInteger, "String": slave.setString}[var.type]
         setter([var.valueReference], [value])

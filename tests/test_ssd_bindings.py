@@ -45,7 +45,7 @@ def test_bindings_are_read_inline_and_from_ssv(fuzzy_ssp, tmp_path):
     with zipfile.ZipFile(fuzzy_ssp) as zf:
         zf.extractall(tmp_path)
     bound = parameter_bindings(tmp_path / "SystemStructure.ssd")
-    assert bound["Controller"]["variant"].value == "fuzzy"
+    assert bound["Controller"]["variant"].value == 2   # fuzzy, as its Integer code (spec.SELECTOR_TYPE)
     assert bound["Road"]["seed"].value == 2
     assert isinstance(bound["Vehicle"]["ms"].value, float) and bound["Vehicle"]["ms"].unit == "kg"
 

@@ -108,8 +108,10 @@ def _open(fmu: Path, variant_key: str | None, variant: str | None):
     slave.instantiate()
     slave.setupExperiment(startTime=0.0)
     if variant is not None:
+        from mrcosim.master.cosim import selector_choices
+        from mrcosim.spec import selector_code
         vr = next(v.valueReference for v in md.modelVariables if v.name == variant_key)
-        slave.setString([vr], [variant])
+        slave.setInteger([vr], [selector_code(variant_key, selector_choices(md)[variant_key], variant)])
     slave.enterInitializationMode()
     slave.exitInitializationMode()
     ins = [(v.name, v.valueReference) for v in md.modelVariables if v.causality == "input"]

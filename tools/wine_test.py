@@ -67,7 +67,8 @@ def commands(md, values: dict, inputs: dict) -> list[str]:
         return f"{kind}:{v.valueReference}={text}"
 
     outs = [f"o:{v.valueReference}" for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
-    return (["inst", "setup=0", *(setting(k, v) for k, v in values.items()), "enter",
+    from mrcosim.exchange.compliance import with_codes
+    return (["inst", "setup=0", *(setting(k, v) for k, v in with_codes(md, values).items()), "enter",
              *(setting(k, v) for k, v in inputs.items()), "exit", *outs, "row", "steps=200,0.001", "sget",
              "steps=50,0.001", "sset", "steps=50,0.001", "ser", "deser", "sset", "steps=50,0.001", "sfree",
              "term", "free"])

@@ -22,14 +22,14 @@ int model_setup(mc_instance *inst) {
     if (!m) return mc_fail(inst, "out of memory");
     inst->model = m;
     memset(&p, 0, sizeof p);
-    if (control_variant_from_name(mc_string(inst, VR_variant), &p.variant, error, sizeof error) != 0)
+    if (control_variant_from_name(mc_choice(inst, VR_variant), &p.variant, error, sizeof error) != 0)
         return mc_fail(inst, "%s", error);
     p.i_min = mc_real(inst, VR_i_min);
     p.i_max = mc_real(inst, VR_i_max);
     p.passive_current = mc_real(inst, VR_passive_current);
     p.fuzzy_k_velocity = mc_real(inst, VR_fuzzy_k_velocity);
     p.fuzzy_k_acceleration = mc_real(inst, VR_fuzzy_k_acceleration);
-    p.fuzzy_rule_pb_pb = mc_string(inst, VR_fuzzy_rule_pb_pb);
+    p.fuzzy_rule_pb_pb = mc_choice(inst, VR_fuzzy_rule_pb_pb);
     p.fuzzy_output_gain = mc_real(inst, VR_fuzzy_output_gain);
     p.improved_fuzzy_k_velocity = mc_real(inst, VR_improved_fuzzy_k_velocity);
     p.improved_fuzzy_k_acceleration = mc_real(inst, VR_improved_fuzzy_k_acceleration);

@@ -90,7 +90,7 @@ int model_setup(mc_instance *inst) {
         return mc_fail(inst, "damper parameter 'max_internal_step' must be > 0 s, got %s",
                        pyrepr_double(m->max_internal_step, text));
     memset(&p, 0, sizeof p);
-    if (damper_variant_from_name(mc_string(inst, VR_variant), &p.variant, error, sizeof error) != 0)
+    if (damper_variant_from_name(mc_choice(inst, VR_variant), &p.variant, error, sizeof error) != 0)
         return mc_fail(inst, "%s", error);
     read_parameters(inst, &p);
     if (damper_init(&m->damper, &p, error, sizeof error) != 0) return mc_fail(inst, "%s", error);

@@ -59,8 +59,8 @@ int model_setup(mc_instance *inst) {
     double height, velocity;
     road_model *m = mc_alloc(inst, 1, sizeof *m);
     if (!m) return mc_fail(inst, "out of memory");
-    p.profile = mc_string(inst, VR_profile);
-    p.roughness_class = mc_string(inst, VR_roughness_class);
+    p.profile = mc_choice(inst, VR_profile);
+    p.roughness_class = mc_choice(inst, VR_roughness_class);
     p.speed = mc_real(inst, VR_speed);
     p.start_distance = mc_real(inst, VR_start_distance);
     p.seed = (int64_t)mc_integer(inst, VR_seed);

@@ -187,6 +187,8 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
         type_attrs = {}
         if var.unit:
             type_attrs["unit"] = var.unit
+        if var.choices:   # a selector: its codes (spec.SELECTOR_TYPE), named in the description
+            type_attrs.update({"min": "1", "max": str(len(var.choices))})
         if var.causality != "output" or var.exact_start:
             type_attrs["start"] = _fmt(var.start)
         SubElement(sv, var.type, type_attrs)
@@ -210,6 +212,34 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
             SubElement(init, "Unknown", attrs)
     indent(root, space="  ")
     return tostring(root, encoding="UTF-8", xml_declaration=True) + b"\n"
+
+
+OUTSIDE_PYTHON = "## Using the FMU outside Python"
+
+
+def documentation(spec: ComponentSpec, kind: str) -> bytes | None:
+    """documentation/README.md of an FMU of ``kind``: fmus/<Name>/README.md with the section on using the
+    FMU outside Python written for that flavour (the README's own text is the Python build's)."""
+    readme = FMUS_DIR / spec.name / "README.md"
+    if not readme.is_file():
+        return None
+    text = readme.read_text(encoding="utf-8")
+    start = text.find(OUTSIDE_PYTHON)
+    if kind != "native" or start < 0:
+        return text.encode("utf-8")
+    end = text.find("\n## ", start + len(OUTSIDE_PYTHON))
+    end = len(text) if end < 0 else end + 1
+    native = (f"{OUTSIDE_PYTHON}\n\nThis FMU is the native build of {spec.name}: C99 binaries (linux64, win64, "
+              "darwin64) that need nothing but the C library and libm, no Python, and `sources/` (listed in "
+              "`SourceFiles`) to compile it for another platform. Statuses are FMI 2.0's: `fmi2Error` for an "
+              "illegal call sequence, an unknown value reference, an invalid parameter at "
+              "`fmi2ExitInitializationMode` or a refused `fmi2DoStep`; NULL from `fmi2Instantiate` for a wrong "
+              "GUID; the reason is in the log message. FMU state get/set and serialization are supported. "
+              "Selectors (variant, profile, ...) are Integer codes, listed in each variable's description and "
+              "in the table below; the selection is logged at `fmi2ExitInitializationMode` with logging on. "
+              "(The Python build of the same component, `mrcosim build --kind python`, is the one that needs "
+              "CPython.)\n\n")
+    return (text[:start] + native + text[end:]).encode("utf-8")
 
 
 def _libpython_soname() -> str:
@@ -328,8 +358,12 @@ def model_vars_header(spec: ComponentSpec, guid: str) -> str:
     lines += ["", "/* value references */", "enum {"]
     for vr, ident in enumerate(idents):
         lines.append(f"    VR_{ident} = {vr},")
-    lines += ["};", "", "#ifdef MC_DEFINE_VARIABLE_TABLE",
-              "static const mc_variable MODEL_VARIABLES[MODEL_N_VARIABLES] = {"]
+    lines += ["};", "", "#ifdef MC_DEFINE_VARIABLE_TABLE", "/* selectors: the name of code k is [k - 1] */"]
+    for var, ident in zip(variables, idents):
+        if var.choices:
+            lines.append(f"static const char *const MODEL_CHOICES_{ident}[] = "
+                         f"{{{', '.join(_c_string(n) for n in var.choices)}}};")
+    lines.append("static const mc_variable MODEL_VARIABLES[MODEL_N_VARIABLES] = {")
     for vr, var in enumerate(variables):
         real, integer, string = "0.0", "0", "NULL"
         if var.type == "Real":
@@ -338,8 +372,10 @@ def model_vars_header(spec: ComponentSpec, guid: str) -> str:
             integer = str(int(var.start))
         elif var.type == "String":
             string = _c_string(str(var.start))
+        choices = f"MODEL_CHOICES_{idents[vr]}, {len(var.choices)}" if var.choices else "NULL, 0"
         lines.append(f"    /* {vr} */ {{{_c_string(var.name)}, {_MC_TYPES[var.type]}, {_MC_CAUSALITY[var.causality]}, "
-                     f"{_MC_VARIABILITY[var.variability]}, {_MC_INITIAL[_initial(var)]}, {real}, {integer}, {string}}},")
+                     f"{_MC_VARIABILITY[var.variability]}, {_MC_INITIAL[_initial(var)]}, {real}, {integer}, {string}, "
+                     f"{choices}}},")
     lines += ["};", "#endif", "", "#endif"]
     return "\n".join(lines) + "\n"
 
@@ -431,9 +467,9 @@ def _resource_files(spec: ComponentSpec) -> dict[str, bytes]:
         files[f"resources/pythonfmu/{f.name}"] = f.read_bytes()
     for f in sorted(MODELS_DIR.glob("*.toml")):
         files[f"resources/models/{f.name}"] = f.read_bytes()
-    readme = FMUS_DIR / spec.name / "README.md"
-    if readme.is_file():
-        files["documentation/README.md"] = readme.read_bytes()
+    readme = documentation(spec, "python")
+    if readme is not None:
+        files["documentation/README.md"] = readme
     return files
 
 
@@ -619,9 +655,9 @@ def build_native_fmu(spec: ComponentSpec, out_dir: Path, platforms: tuple[str, .
         sources = native_sources(spec, guid)
         files = {f"sources/{n}": data for n, data in sources.items()}
         files["modelDescription.xml"] = model_description(spec, guid, "native", _c_files(sources))
-        readme = FMUS_DIR / spec.name / "README.md"
-        if readme.is_file():
-            files["documentation/README.md"] = readme.read_bytes()
+        readme = documentation(spec, "native")
+        if readme is not None:
+            files["documentation/README.md"] = readme
         return files
 
     guid = native_guid(spec, archive(ZERO_GUID))

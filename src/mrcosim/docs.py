@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .spec import ComponentSpec
+from .spec import ComponentSpec, codes_text
 
 BEGIN = "<!-- BEGIN GENERATED: mrcosim docs -->"
 END = "<!-- END GENERATED: mrcosim docs -->"
@@ -21,9 +21,17 @@ def _cell(text) -> str:
 def variables_table(spec: ComponentSpec) -> str:
     lines = []
     if spec.variants:
-        lines += [f"Variants (parameter `{spec.variant_key}`):", ""]
-        lines += [f"- `{name}`: {text}" for name, text in spec.variants.items()]
+        codes = next((v.choices for v in spec.variables if v.name == spec.variant_key and v.choices), ())
+        lines += [f"Variants (parameter `{spec.variant_key}`" + (", Integer code: name" if codes else "") + "):", ""]
+        lines += [f"- `{codes.index(name) + 1 if name in codes else name}`" + (f" `{name}`" if name in codes else "")
+                  + f": {text}" for name, text in spec.variants.items()]
         lines.append("")
+    selectors = [v for v in spec.variables if v.choices]
+    if selectors:
+        lines += ["Selectors are Integer parameters, one code per name (`mrcosim.spec.SELECTOR_TYPE`: the type "
+                  "every SSP host applies from a binding); scenarios, sweeps and `--set` take the names, the "
+                  "master sets the codes: " + "; ".join(f"`{v.name}` {codes_text(v.choices)}" for v in selectors)
+                  + ".", ""]
     lines += ["| name | causality | type | unit | start | description |",
               "|---|---|---|---|---|---|"]
     for var in spec.variables:
@@ -113,8 +121,10 @@ def catalogue_markdown(specs) -> str:
     for spec in specs:
         out += [f"### {spec.name}", "", spec.description, ""]
         if spec.variants:
-            out.append(f"Variants (String parameter `{spec.variant_key}`): "
-                       + ", ".join(f"`{v}`" for v in spec.variants) + ".")
+            codes = next((v.choices for v in spec.variables if v.name == spec.variant_key), ())
+            out.append(f"Variants (selector `{spec.variant_key}`, Integer code in the FMU, name in scenarios): "
+                       + ", ".join(f"`{v}`" + (f" = {codes.index(v) + 1}" if v in codes else "")
+                                   for v in spec.variants) + ".")
             out.append("")
         out += ["| port | causality | unit | description |", "|---|---|---|---|"]
         for var in spec.variables:

@@ -65,7 +65,7 @@ from pythonfmu.fmi2slave import Fmi2Slave
 from pythonfmu.variables import Boolean, Integer, Real, String
 
 from .physics.params import add_search_dir
-from .spec import INTEGER, REAL, STRING, ComponentSpec
+from .spec import INTEGER, REAL, STRING, ComponentSpec, selector_name
 
 _TYPES = {REAL: Real, INTEGER: Integer, STRING: String}
 _CAUSALITY = {"parameter": Fmi2Causality.parameter, "input": Fmi2Causality.input,
@@ -312,8 +312,15 @@ class SpecSlave(Fmi2Slave, metaclass=_OneClassPerModule):
         self._stop_time = None if stop_time is None else float(stop_time)   # bounds work at setup (Road)
 
     def exit_initialization_mode(self):
-        params = {v.name: self.values[v.name] for v in self.spec.by_causality("parameter")}
+        variables = self.spec.by_causality("parameter")
+        params = {v.name: self.values[v.name] for v in variables}
         try:
+            # a selector arrives as its code (spec.SELECTOR_TYPE); the physics reads the name
+            selection = {v.name: selector_name(v.name, v.choices, params[v.name]) for v in variables if v.choices}
+            if selection:
+                self.log(f"{self.spec.name} '{self.instance_name}': selection: " + ", ".join(
+                    f"{k} = {params[k]} ({name})" for k, name in selection.items()), Fmi2Status.ok)
+            params.update(selection)
             self.setup(params)
             self._initialized = self._started = True
             self._refresh_outputs()

@@ -90,6 +90,16 @@ UNITS: dict[str, dict[str, int]] = {
 }
 
 REAL, INTEGER, BOOLEAN, STRING = "Real", "Integer", "Boolean", "String"
+
+SELECTOR_TYPE = INTEGER
+"""The FMI type of a selector (a String parameter of the physics that picks behaviour: a variant,
+a profile, a roughness class, a fuzzy rule), code k = the k-th name of its choices (1-based, as a
+Modelica enumeration counts). Measured (docs/exchange.md, "Selectors"): OMSimulator (both APIs),
+ecos, libcosim and fmpy.ssp all apply an ssv:Integer binding to an Integer; an FMI Enumeration is
+not applied by ecos or libcosim even from ssv:Integer, and an ssv:Enumeration binding is applied by
+none of them (OMSimulator ignores it, ecos and fmpy refuse it, libcosim aborts). The one place that
+says so: the modelDescription writer (``mrcosim.build``), the C tables, the Python slave and the
+master take the type from here; an FMI 3.0 writer maps it as it maps INTEGER."""
 G0 = 9.80665   # m/s2, standard gravity (the static loads of vehicle.QuarterCarParameters)
 
 
@@ -115,6 +125,7 @@ class Variable:
     depends_on: tuple[str, ...] = ()   # outputs: inputs with direct feedthrough
     exact_start: bool = False          # outputs: value known before initialization (initial="exact")
     plausible: "Plausible | None" = None   # outputs: bound of a physical run (module docstring)
+    choices: tuple[str, ...] = ()      # selectors: the names of codes 1, 2, ... (SELECTOR_TYPE)
 
     @property
     def variability(self) -> str:
@@ -134,15 +145,23 @@ class ComponentSpec:
     parameters: Callable[[], dict]
     variant_key: str | None = None     # String parameter that selects the variant
     variants: dict = field(default_factory=dict)   # variant -> description
+    # String parameters of the physics that pick behaviour, key -> names in code order (SELECTOR_TYPE);
+    # the FMU declares them as codes, the master and the slaves speak names.
+    selectors: Callable[[], dict] = lambda: {}
 
     @property
     def variables(self) -> tuple[Variable, ...]:
         """Every variable in value-reference order: parameters, then inputs, then outputs."""
         params = []
+        selectors = self.selectors()
         for key, (default, unit, description) in self.parameters().items():
             if isinstance(default, bool):
                 raise TypeError(f"{self.name}: Boolean parameter '{key}' is not supported")
-            if isinstance(default, str):
+            if key in selectors:
+                names = tuple(selectors[key])
+                params.append(Variable(key, SELECTOR_TYPE, "parameter", f"{description} (codes: {codes_text(names)})",
+                                       None, selector_code(key, names, default), choices=names))
+            elif isinstance(default, str):
                 params.append(Variable(key, STRING, "parameter", description, None, default))
             elif isinstance(default, int):
                 params.append(Variable(key, INTEGER, "parameter", description, None, default))
@@ -156,7 +175,29 @@ class ComponentSpec:
         return tuple(v for v in self.variables if v.causality == causality)
 
     def defaults(self) -> dict:
-        return {v.name: v.start for v in self.variables if v.causality == "parameter"}
+        """Parameter -> default as the physics reads it (a selector by its name)."""
+        return {v.name: v.choices[v.start - 1] if v.choices else v.start
+                for v in self.variables if v.causality == "parameter"}
+
+
+def codes_text(names) -> str:
+    """'1 = tanh, 2 = bouc_wen, ...': the codes of a selector as the README and the messages show them."""
+    return ", ".join(f"{k} = {name}" for k, name in enumerate(names, 1))
+
+
+def selector_code(key: str, names, value) -> int:
+    """The code of ``value`` (a name or a code) for selector ``key``; ValueError naming ``key`` otherwise."""
+    names = tuple(names)
+    if isinstance(value, str) and value in names:
+        return names.index(value) + 1
+    if isinstance(value, int) and not isinstance(value, bool) and 1 <= value <= len(names):
+        return value
+    raise ValueError(f"parameter '{key}' = {value!r} is not one of its names or codes ({codes_text(names)})")
+
+
+def selector_name(key: str, names, value) -> str:
+    """The name of ``value`` (a name or a code) for selector ``key``; ValueError naming ``key`` otherwise."""
+    return tuple(names)[selector_code(key, names, value) - 1]
 
 
 def _in(name, description, unit, start=0.0):
@@ -181,6 +222,7 @@ ROAD = ComponentSpec(
     ),
     parameters=lambda: road.PARAMETERS,
     variant_key="profile",
+    selectors=lambda: {"profile": road.PROFILES, "roughness_class": tuple(road.ROUGHNESS_CLASSES)},
     variants={
         "iso8608": "ISO 8608 random road, filtered white noise in the spatial domain (exact discretisation)",
         "iso8608_sines": "ISO 8608 random road as a sum of sinusoids with random phases",
@@ -245,6 +287,7 @@ DAMPER = ComponentSpec(
     ),
     parameters=lambda: damper.PARAMETERS,
     variant_key="variant",
+    selectors=lambda: {"variant": tuple(damper.VARIANTS)},
     variants={
         "tanh": "hyperbolic tangent model, eq. 3, parameters quadratic in current (readings A and B in models/)",
         "bouc_wen": "Spencer et al. 1997 modified Bouc-Wen model (3 internal states)",
@@ -272,6 +315,7 @@ CONTROLLER = ComponentSpec(
     ),
     parameters=lambda: control.PARAMETERS,
     variant_key="variant",
+    selectors=lambda: {"variant": tuple(control.VARIANTS), "fuzzy.rule_pb_pb": control.CURRENT_SETS},
     variants=control.VARIANTS,
 )
 

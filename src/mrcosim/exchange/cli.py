@@ -20,7 +20,8 @@ def cmd_export_ssp(args) -> int:
     from .ssp_export import export_ssp
     try:
         path = export_ssp(args.scenario, args.case, out=args.out, seed=args.seed, fmu_dir=args.fmu_dir,
-                          overrides=args.set, stop_time=args.stop_time, parameters=args.parameters)
+                          overrides=args.set, stop_time=args.stop_time, parameters=args.parameters,
+                          system_outputs=args.system_outputs)
     except _user_errors() as exc:
         raise UserError(str(exc)) from None
     print(f"wrote {path}")
@@ -95,6 +96,9 @@ def register(sub) -> None:
                    help="parameter values inside the SSD (inline, default) or in resources/<Component>.ssv")
     p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
     p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
+    p.add_argument("--system-outputs", action="store_true",
+                   help="the recorded signals as output connectors of the System (for fmu-manipulation-toolbox's "
+                        "container; libcosim refuses such an archive)")
     p.set_defaults(func=cmd_export_ssp)
 
     p = sub.add_parser("libcosim", help="run an .ssp in libcosim (Open Simulation Platform), write results.csv")

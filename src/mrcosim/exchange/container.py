@@ -85,7 +85,7 @@ from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
 
 from .. import __version__
-from ..spec import UNITS
+from ..spec import UNITS, selector_code
 
 MODEL_NAME = "QuarterCar"
 MODEL_IDENTIFIER = "container_fmu"
@@ -191,8 +191,11 @@ def _variables(cosim, case_values: dict, ports: bool = False) -> list[dict]:
             var = slave.variable(name, "container parameter")
             if var.causality != "parameter":
                 continue   # an input given a start value by the case: stays the nested FMU's business
+            value = values.get(name, var.start)
+            if name in slave.choices:   # a selector: its Integer code (spec.SELECTOR_TYPE)
+                value = selector_code(name, slave.choices[name], value)
             out.append({"name": f"{comp}.{name}", "causality": "parameter", "component": comp, "var": var,
-                        "start": _fmt(var, values.get(name, var.start)),
+                        "start": _fmt(var, value),
                         "description": f"{comp}: {var.description}"})
     if ports:
         for causality in ("input", "output"):

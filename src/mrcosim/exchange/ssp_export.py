@@ -6,12 +6,22 @@
   ``source="resources/<Name>.fmu"``, connectors with units, connections,
   units), one ParameterBinding per component that the case parameterizes,
   holding the case's resolved values (exactly what our master sets before
-  initialization: ``mrcosim.master.run.prepare``), and a DefaultExperiment
+  initialization: ``mrcosim.master.run.prepare``; a selector as its Integer
+  code, ``mrcosim.spec.SELECTOR_TYPE``), every ParameterSet named after the
+  case (one name per archive: ecos applies one named set), the System named
+  by an identifier (``quarter_car``: OMSimulator refuses "quarter-car") with
+  OMSimulator's ``org.openmodelica`` annotation (its fixed-step master
+  ``oms-ma`` and the step; its classic API needs it), and a DefaultExperiment
   (startTime 0, stopTime of the scenario) with two annotations:
   ``com.opensimulationplatform`` (``osp:FixedStepAlgorithm baseStepSize``,
   read by libcosim) and ``org.mrcosim.experiment`` (scenario, case, seed,
   step, output interval, warm-up and the recorded signals, so that a run of
   the archive computes the same KPIs);
+* with ``system_outputs=True`` (``--system-outputs``): the recorded signals
+  as output connectors of the System (``Vehicle_body_acceleration``), each
+  connected from its component, for fmu-manipulation-toolbox's container;
+  off by default, since libcosim 0.0.6 and ecos 0.7.2 refuse a connection to
+  the System ("No such node (<xmlattr>.endElement)", "No element named: Road");
 * ``resources/<Name>.fmu``: the built FMUs;
 * with ``parameters="ssv"``: ``resources/<Component>.ssv`` parameter files
   referenced by the bindings; with ``parameters="inline"`` (default) the
@@ -39,10 +49,12 @@ from lxml import etree
 
 from ..master import ssp
 from ..master.ssp import Parameter, SystemStructureError
+from ..spec import selector_code
 
 OSP_NS = "http://opensimulationplatform.com/SSP/OSPAnnotations"
 MRCOSIM_NS = "urn:mrcosim:ssp-annotation:1"
 MRCOSIM_ANNOTATION = "org.mrcosim.experiment"
+OMS_NS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
 ZIP_DATE = (1980, 1, 1, 0, 0, 0)
 PARAMETER_MODES = ("inline", "ssv")
 
@@ -79,10 +91,23 @@ def _parameters(cosim, comp: str, values: dict) -> list[Parameter]:
     for name, value in values.items():
         var = slave.var[name]
         kind = "Integer" if var.type == "Enumeration" else var.type
+        if name in slave.choices:   # a selector: its code, the type every host applies (spec.SELECTOR_TYPE)
+            value = selector_code(name, slave.choices[name], value)
         if kind not in ("Real", "Integer", "Boolean", "String"):
             raise ExportError(f"{comp}.{name}: type {var.type} cannot be written to an SSP parameter binding")
         out.append(Parameter(name, kind, value, var.unit if kind == "Real" else None))
     return out
+
+
+def _system_annotations(step: float) -> etree._Element:
+    """OMSimulator's annotation of a weakly coupled system with its fixed-step master ("oms-ma"), as its
+    own export writes it: without it the classic API fails with "[NewSystem] internal error"."""
+    anns = etree.Element(f"{{{ssp.SSD_NS}}}Annotations")
+    oms = etree.SubElement(anns, f"{{{ssp.SSC_NS}}}Annotation", {"type": "org.openmodelica"})
+    info = etree.SubElement(etree.SubElement(oms, f"{{{OMS_NS}}}Annotations"), f"{{{OMS_NS}}}SimulationInformation")
+    etree.SubElement(info, f"{{{OMS_NS}}}FixedStepMaster",
+                     {"description": "oms-ma", "stepSize": repr(float(step)), "relativeTolerance": "0.0001"})
+    return anns
 
 
 def _annotations(step: float, info: dict) -> etree._Element:
@@ -96,15 +121,17 @@ def _annotations(step: float, info: dict) -> etree._Element:
     return anns
 
 
-def _with_annotations(ssd: bytes, annotations: etree._Element) -> bytes:
+def _with_annotations(ssd: bytes, annotations: etree._Element, system_annotations: etree._Element) -> bytes:
     # libcosim reads the SSD with boost::property_tree, which sees a namespace declaration as an
     # attribute child: on osp:Algorithm it is taken for an algorithm ("Unknown algorithm: <xmlattr>").
     # So every namespace is declared once, on the root element.
     old = etree.fromstring(ssd)
-    root = etree.Element(old.tag, dict(old.attrib), nsmap={**old.nsmap, "osp": OSP_NS, "mrcosim": MRCOSIM_NS})
+    root = etree.Element(old.tag, dict(old.attrib),
+                         nsmap={**old.nsmap, "osp": OSP_NS, "mrcosim": MRCOSIM_NS, "oms": OMS_NS})
     root.extend(list(old))
     root.find(f"{{{ssp.SSD_NS}}}DefaultExperiment").append(annotations)
-    etree.cleanup_namespaces(root, top_nsmap=root.nsmap, keep_ns_prefixes=["osp", "mrcosim"])
+    root.find(f"{{{ssp.SSD_NS}}}System").append(system_annotations)   # last child of a System (SSP 1.0)
+    etree.cleanup_namespaces(root, top_nsmap=root.nsmap, keep_ns_prefixes=["osp", "mrcosim", "oms"])
     etree.indent(root, space="  ")
     data = etree.tostring(root, xml_declaration=True, encoding="UTF-8") + b"\n"
     ssp.validate_ssd_bytes(data, "exported SSD")
@@ -126,12 +153,13 @@ def _write_zip(path: Path, files: dict[str, bytes]) -> None:
 
 def export_ssp(scenario, case: str, *, out, seed: int | None = None, fmu_dir=None,
                overrides: list[str] | None = None, stop_time: float | None = None,
-               parameters: str = "inline") -> Path:
+               parameters: str = "inline", system_outputs: bool = False) -> Path:
     """Write the ``.ssp`` of one case (and seed) of a scenario; returns its path.
 
     scenario: path or Scenario; overrides: ``--set`` items; stop_time: s,
     replaces the scenario's (DefaultExperiment stopTime); parameters:
-    "inline" or "ssv" (module docstring).
+    "inline" or "ssv" (module docstring); system_outputs: the recorded signals as output connectors of
+    the System, each connected from its component (module docstring: libcosim refuses that archive).
     """
     from ..master.run import prepare
     from ..master.scenario import Scenario, load_scenario
@@ -152,30 +180,38 @@ def export_ssp(scenario, case: str, *, out, seed: int | None = None, fmu_dir=Non
     _, run_seed, cosim, _ = _pick_plan(plans, case, seed)
     exp = scen.experiment
     bindings, files = {}, {}
+    set_name = ssp.identifier(case)   # one name for every set of the archive (ecos applies one named set)
     for comp in system.components:
         values = cosim.parameters.get(comp.name) or {}
         params = _parameters(cosim, comp.name, values)
         if params:
             if parameters == "ssv":
                 source = f"resources/{comp.name}.ssv"
-                files[source] = ssp.ssv_bytes(comp.name, params)
+                files[source] = ssp.ssv_bytes(set_name, params)
                 bindings[comp.name] = source
             else:
                 bindings[comp.name] = params
         files[comp.source] = Path(cosim.slaves[comp.name].path).read_bytes()
     info = {"scenario": scen.name, "case": case, "seed": "" if run_seed is None else run_seed,
             "step": repr(exp.step), "stopTime": repr(exp.stop_time), "outputInterval": repr(exp.output_interval),
-            "warmup": repr(exp.warmup), "record": " ".join(scen.record)}
-    ssd = ssp.ssd_bytes(system, {"startTime": 0.0, "stopTime": exp.stop_time}, bindings)
-    files["SystemStructure.ssd"] = _with_annotations(ssd, _annotations(exp.step, info))
+            "warmup": repr(exp.warmup), "record": " ".join(scen.record), "parameterSet": set_name}
+    ssd = ssp.ssd_bytes(system, {"startTime": 0.0, "stopTime": exp.stop_time}, bindings, set_name,
+                        outputs=_shown(system, scen.record) if system_outputs else ())
+    files["SystemStructure.ssd"] = _with_annotations(ssd, _annotations(exp.step, info), _system_annotations(exp.step))
     out = Path(out)
     _write_zip(out, files)
     return out
 
 
+def _shown(system, record) -> tuple[str, ...]:
+    """The recorded signals that are outputs of a component: the system's own output connectors."""
+    outputs = {f"{c.name}.{k.name}" for c in system.components for k in c.connectors if k.kind == "output"}
+    return tuple(r for r in record if r in outputs)
+
+
 # ------------------------------------------------------------------ reading back
 
-_TYPES = {"Real": float, "Integer": int, "String": str, "Boolean": lambda s: s in ("true", "1")}
+_TYPES = {"Real": float, "Integer": int, "String": str, "Enumeration": str, "Boolean": lambda s: s in ("true", "1")}
 
 
 def _parameter_values(pset: etree._Element) -> dict[str, object]:
@@ -226,7 +262,7 @@ def read_ssp(path, folder=None) -> SspContent:
         experiment.update({k: float(a[k]) for k in ("step", "stopTime", "outputInterval", "warmup") if a.get(k)})
         experiment.update({"scenario": a.get("scenario"), "case": a.get("case"),
                            "seed": int(a["seed"]) if a.get("seed") else None,
-                           "record": tuple(a.get("record", "").split())})
+                           "record": tuple(a.get("record", "").split()), "parameterSet": a.get("parameterSet")})
     fmus = {c.name: folder / c.source for c in system.components}
     return SspContent(system, params, experiment, fmus, folder)
 

@@ -188,6 +188,6 @@ def register(sub) -> None:
     p = sub.add_parser("ssd", help="write a SystemStructure.ssd wired by port name")
     p.add_argument("components", nargs="*", default=["Road", "Vehicle", "Damper", "Controller"],
                    help="components to wire (default: the quarter-car loop)")
-    p.add_argument("--name", default="quarter-car")
+    p.add_argument("--name", default="quarter_car")
     p.add_argument("--out", default="models/quarter-car.ssd")
     p.set_defaults(func=cmd_ssd)

@@ -129,6 +129,7 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, 
 from fmpy.fmi2 import calloc, free
 
 from ..physics.limits import INT32_MAX, INT32_MIN
+from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
 from .ssp import SystemStructure
 
 _isfinite = math.isfinite
@@ -177,6 +178,7 @@ class Slave:
     messages: list = field(default_factory=list)
     depends: dict = field(default_factory=dict)   # output vr -> vrs of the inputs it depends on directly
     logged: int = 0     # messages received so far (``messages`` keeps the last 50)
+    choices: dict = field(default_factory=dict)   # selector -> names of codes 1, 2, ... (spec.SELECTOR_TYPE)
 
     def load(self):
         """Read the model description of ``path``: an FMU file, or an FMU's unpacked folder."""
@@ -191,6 +193,7 @@ class Slave:
             raise ConfigurationError(f"component '{self.name}': {self.path} has no co-simulation interface")
         self.var = {v.name: v for v in self.md.modelVariables}
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.choices = selector_choices(self.md)
 
     def variable(self, name: str, what: str):
         if name not in self.var:
@@ -241,6 +244,12 @@ class Slave:
                                          f"not a parameter or input")
             vr = [var.valueReference]
             kind = var.type
+            if name in self.choices and isinstance(value, str):
+                try:
+                    value = selector_code(name, self.choices[name], value)
+                except ValueError:
+                    raise ConfigurationError(f"component '{self.name}': '{name}' = {value!r} is not one of its "
+                                             f"names or codes ({codes_text(self.choices[name])})") from None
             if kind == "Real":
                 self.call(f"setReal({name})", time, lambda: self.fmu.setReal(vr, [_real(value, self.name, name)]))
             elif kind in ("Integer", "Enumeration"):
@@ -319,6 +328,24 @@ def _real(value, comp, name) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
         raise ConfigurationError(f"component '{comp}': '{name}' is Real, got {value!r}")
     return float(value)
+
+
+def selector_choices(md) -> dict[str, tuple[str, ...]]:
+    """Selector -> names in code order of an FMU: ours (its spec, when the FMU declares the same codes,
+    Integer min 1 to max n) or any FMU's Enumeration parameters (their declared items)."""
+    spec = next((s for s in COMPONENTS if s.name == md.modelName), None)
+    ours = {v.name: v.choices for v in spec.variables if v.choices} if spec is not None else {}
+    out = {}
+    for v in md.modelVariables:
+        if v.causality != "parameter":
+            continue
+        if v.name in ours and v.type == SELECTOR_TYPE and str(v.min) == "1" and str(v.max) == str(len(ours[v.name])):
+            out[v.name] = ours[v.name]
+        elif v.type == "Enumeration" and v.declaredType is not None:
+            items = sorted(v.declaredType.items, key=lambda i: int(i.value))
+            if [int(i.value) for i in items] == list(range(1, len(items) + 1)):
+                out[v.name] = tuple(i.name for i in items)
+    return out
 
 
 def _integer(value, comp, name) -> int:

@@ -31,6 +31,7 @@ import numpy as np
 from .. import metrics
 from ..build import DEFAULT_OUT, all_specs, build_all
 from ..physics.limits import INT32_MAX, INT32_MIN
+from ..spec import codes_text, selector_name
 from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, run_loop
 from .engines import ContainerRun
 from .bindings import beneath, parameter_bindings
@@ -132,10 +133,14 @@ def resolve_parameters(cosim: CoSimulation, case_params: dict[str, dict[str, Val
             if val.unit is not None and var.type == "Real" and val.unit != (var.unit or "1"):
                 raise ConfigurationError(f"case '{case}': {val.origin}: unit '{val.unit}' given, but "
                                          f"{comp}.{name} is in '{var.unit}' (no conversion is applied)")
+            if name in slave.choices:   # a selector: a name (scenarios) or its code (an SSD binding) -> the name
+                try:
+                    resolved[name] = selector_name(name, slave.choices[name], val.value)
+                except ValueError:
+                    raise ConfigurationError(f"case '{case}': {val.origin}: {comp}.{name} = {val.value!r} is not "
+                                             f"one of its names or codes ({codes_text(slave.choices[name])})") from None
+                continue
             _check_type(val, var, f"case '{case}': {val.origin}: {comp}.{name}")
-            if spec is not None and name == spec.variant_key and spec.variants and val.value not in spec.variants:
-                raise ConfigurationError(f"case '{case}': {val.origin}: unknown {spec.kind} {name} "
-                                         f"{val.value!r}; known: {', '.join(spec.variants)}")
             resolved[name] = val.value
         out[comp] = resolved
     return out

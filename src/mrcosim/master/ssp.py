@@ -13,6 +13,7 @@ rule for component-level bindings), values in the unit the FMU declares.
 from __future__ import annotations
 
 import posixpath
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree.ElementTree import Element, SubElement, indent, tostring
@@ -27,6 +28,16 @@ SSC_NS = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV_NS = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
 SCHEMA = Path(fmpy.__file__).parent / "ssp" / "schema" / "SystemStructureDescription.xsd"
 SSV_SCHEMA = SCHEMA.with_name("SystemStructureParameterValues.xsd")
+
+
+_NOT_IDENT = re.compile(r"[^A-Za-z0-9_]")
+
+
+def identifier(name: str) -> str:
+    """``name`` as an identifier every SSP host takes for a system or a parameter set (OMSimulator's
+    classic API refuses "quarter-car": letters, digits and '_', not starting with a digit)."""
+    ident = _NOT_IDENT.sub("_", name) or "_"
+    return "_" + ident if ident[0].isdigit() else ident
 
 
 class SystemStructureError(ValueError):
@@ -163,6 +174,8 @@ def read_ssd(path: str | Path) -> SystemStructure:
         raise SystemStructureError(f"{path}: duplicate component name(s) {dupes}")
     connections = []
     for conn in system.findall("ssd:Connections/ssd:Connection", ns):
+        if not conn.get("startElement") or not conn.get("endElement"):
+            continue   # to or from a connector of the system itself: what the system shows outside, no wiring
         lin = conn.find("ssc:LinearTransformation", ns)
         factor = offset = None
         if lin is not None:
@@ -229,11 +242,29 @@ def ssv_bytes(name: str, parameters) -> bytes:
 
 
 def ssd_bytes(system: SystemStructure, default_experiment: dict | None = None,
-              parameter_bindings: dict | None = None) -> bytes:
+              parameter_bindings: dict | None = None, parameter_set: str | None = None,
+              outputs: tuple[str, ...] = ()) -> bytes:
     """The SSD of ``system``; ``parameter_bindings``: component -> a ``.ssv`` path inside the SSP
-    (str, e.g. "resources/Road.ssv") or a list of Parameter (written inline)."""
-    root = Element(f"{{{SSD_NS}}}SystemStructureDescription", {"version": "1.0", "name": system.name})
-    sys_el = SubElement(root, f"{{{SSD_NS}}}System", {"name": system.name})
+    (str, e.g. "resources/Road.ssv") or a list of Parameter (written inline), every inline set named
+    ``parameter_set`` (default: the system's name; ecos applies the one set of a name it is given);
+    ``outputs``: "Component.connector" items the system shows as its own output connectors
+    ("Component_connector"), each with a connection from the component (what a host that builds one
+    FMU or one result of the system sees of it: fmu-manipulation-toolbox's container)."""
+    name = identifier(system.name)
+    root = Element(f"{{{SSD_NS}}}SystemStructureDescription", {"version": "1.0", "name": name})
+    sys_el = SubElement(root, f"{{{SSD_NS}}}System", {"name": name})
+    shown = []
+    for item in outputs:
+        comp_name, _, conn_name = item.partition(".")
+        conn = next((c for c in system.component(comp_name).connectors if c.name == conn_name), None)
+        if conn is None or conn.kind != "output":
+            raise SystemStructureError(f"{system.path or system.name}: '{item}' is not an output connector")
+        shown.append((comp_name, conn, identifier(f"{comp_name}_{conn_name}")))
+    if shown:
+        sys_conns = SubElement(sys_el, f"{{{SSD_NS}}}Connectors")
+        for _, conn, ident in shown:
+            SubElement(SubElement(sys_conns, f"{{{SSD_NS}}}Connector", {"name": ident, "kind": "output"}),
+                       f"{{{SSC_NS}}}{conn.type}", {"unit": conn.unit} if conn.unit else {})
     elements = SubElement(sys_el, f"{{{SSD_NS}}}Elements")
     units = set()
     for comp in system.components:
@@ -253,12 +284,15 @@ def ssd_bytes(system: SystemStructure, default_experiment: dict | None = None,
             b_el = SubElement(SubElement(comp_el, f"{{{SSD_NS}}}ParameterBindings"), f"{{{SSD_NS}}}ParameterBinding",
                               {"source": binding} if isinstance(binding, str) else {})
             if not isinstance(binding, str):
-                _parameter_set(SubElement(b_el, f"{{{SSD_NS}}}ParameterValues"), comp.name, binding)
+                _parameter_set(SubElement(b_el, f"{{{SSD_NS}}}ParameterValues"), parameter_set or name, binding)
     unknown = sorted(set(parameter_bindings or {}) - {c.name for c in system.components})
     if unknown:
         raise SystemStructureError(f"parameter bindings for unknown component(s) {unknown}")
-    if system.connections:
+    if system.connections or shown:
         conns = SubElement(sys_el, f"{{{SSD_NS}}}Connections")
+        for comp_name, conn, ident in shown:
+            SubElement(conns, f"{{{SSD_NS}}}Connection",
+                       {"startElement": comp_name, "startConnector": conn.name, "endConnector": ident})
         for c in system.connections:
             c_el = SubElement(conns, f"{{{SSD_NS}}}Connection",
                               {"startElement": c.start_element, "startConnector": c.start_connector,
@@ -272,7 +306,7 @@ def ssd_bytes(system: SystemStructure, default_experiment: dict | None = None,
         SubElement(root, f"{{{SSD_NS}}}DefaultExperiment",
                    {k: repr(float(v)) for k, v in default_experiment.items()})
     data = _serialize(root)
-    validate_ssd_bytes(data, f"generated SSD '{system.name}'")
+    validate_ssd_bytes(data, f"generated SSD '{name}'")
     return data
 
 
@@ -303,4 +337,4 @@ def derive_system(name: str, specs) -> SystemStructure:
                 raise SystemStructureError(f"input {spec.name}.{v.name} matches outputs of {sources}: ambiguous")
             if sources:
                 connections.append(Connection(sources[0], v.name, spec.name, v.name))
-    return SystemStructure(name, tuple(components), tuple(connections))
+    return SystemStructure(identifier(name), tuple(components), tuple(connections))

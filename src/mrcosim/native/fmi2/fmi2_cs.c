@@ -286,11 +286,42 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c) {
     return fmi2OK;
 }
 
+const char *mc_choice(const mc_instance *inst, int vr) {
+    const mc_variable *var = &MODEL_VARIABLES[vr];
+    int32_t code = inst->values[vr].integer;
+    return code >= 1 && code <= var->n_choices ? var->choices[code - 1] : "";
+}
+
+/* Every selector's code names one of its choices (the text of mrcosim.spec.selector_code's ValueError);
+ * the selection is logged (info: with debug logging on), one line per instance. */
+static int check_selectors(Instance *g) {
+    char line[512] = "", codes[512];
+    for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
+        const mc_variable *var = &MODEL_VARIABLES[vr];
+        if (var->n_choices == 0) continue;
+        int32_t code = g->m.values[vr].integer;
+        if (code < 1 || code > var->n_choices) {
+            size_t k = 0;
+            codes[0] = '\0';
+            for (int i = 0; i < var->n_choices && k < sizeof codes; i++)
+                k += (size_t)snprintf(codes + k, sizeof codes - k, "%s%d = %s", i ? ", " : "", i + 1, var->choices[i]);
+            return mc_fail(&g->m, "parameter '%s' = %ld is not one of its names or codes (%s)", var->name,
+                           (long)code, codes);
+        }
+        size_t k = strlen(line);
+        if (k < sizeof line)
+            snprintf(line + k, sizeof line - k, "%s%s = %ld (%s)", k ? ", " : "", var->name, (long)code,
+                     var->choices[code - 1]);
+    }
+    if (line[0]) glog(g, fmi2OK, "selection: %s", line);
+    return MC_OK;
+}
+
 fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     GUARD(c, "fmi2ExitInitializationMode", ST_INIT);
     release_model(g);
     g->m.message[0] = '\0';
-    if (model_setup(&g->m) != MC_OK) {
+    if (check_selectors(g) != MC_OK || model_setup(&g->m) != MC_OK) {
         release_model(g);
         return fail(g, "fmi2ExitInitializationMode", "invalid parameter: %s", g->m.message);
     }

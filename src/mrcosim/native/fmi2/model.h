@@ -14,7 +14,8 @@
  * MC_LIMIT_<NAME>.
  *
  * Values are stored by value reference in the instance (mc_value per variable) and start at the
- * spec's start values. Models read parameters and inputs with mc_real/mc_integer/mc_string and write
+ * spec's start values. Models read parameters and inputs with mc_real/mc_integer/mc_string (a selector,
+ * an Integer code, by its name with mc_choice: the layer refuses a code out of range first) and write
  * outputs with mc_set_real/mc_set_integer. The layer calls the hooks below:
  *
  *   model_setup    at the end of initialization (fmi2ExitInitializationMode): validate every parameter,
@@ -66,6 +67,8 @@ typedef struct {
     double start_real;          /* Real */
     int32_t start_integer;      /* Integer and Boolean */
     const char *start_string;   /* String */
+    const char *const *choices; /* a selector (Integer code k names choices[k - 1]; mrcosim.spec.SELECTOR_TYPE) */
+    int n_choices;              /* 0: not a selector */
 } mc_variable;
 
 /* A variable's value. Strings are copies owned by the layer (set: copied; freed with the instance). */
@@ -101,6 +104,8 @@ static inline int32_t mc_integer(const mc_instance *inst, int vr) { return inst-
 static inline const char *mc_string(const mc_instance *inst, int vr) {
     return inst->values[vr].string ? inst->values[vr].string : "";
 }
+/* The name a selector's code stands for (the layer checked the code at initialization; "" otherwise). */
+const char *mc_choice(const mc_instance *inst, int vr);
 static inline void mc_set_real(mc_instance *inst, int vr, double value) { inst->values[vr].real = value; }
 static inline void mc_set_integer(mc_instance *inst, int vr, int32_t value) { inst->values[vr].integer = value; }
 static inline double mc_time(const mc_instance *inst) { return inst->time; }
