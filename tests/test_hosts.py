@@ -1,0 +1,135 @@
+"""The exported SSP in third-party hosts, as it is: OMSimulator (both APIs), ecos, fmu-manipulation-
+toolbox's container in fmusim, libcosim (``mrcosim.exchange.hosts`` runs them).
+
+Every case of scenarios/paper-table4.toml and scenarios/controllers.toml exported with the native FMUs;
+each host reads back the selections of the case (the selectors travel as Integer codes,
+mrcosim.spec.SELECTOR_TYPE). KPIs are held to 1 % of our master's on the same archive (``jacobi``, the
+scenarios' coupling): until the algebraic loop Vehicle -> Damper -> Controller is gone (branch
+hosts-loop) OMSimulator and ecos are expected to miss that (xfail, not strict; the figures measured
+are in docs/exchange.md). libcosim's master is our ``jacobi-transfer``: equal on every sample.
+fmu-manipulation-toolbox 2.0 applies no ParameterBinding (its SSP reader takes Components and
+Connections only): xfail strict, so the day it does, the test says so.
+
+Default run: the selections of one case per scenario (0.01 s), the KPIs of paper-table4/fuzzy over
+2 s; ``MRCOSIM_ALL_HOST_CASES=1`` takes every case; ``-m slow`` every case over the full 10 s.
+"""
+from __future__ import annotations
+
+import importlib.util
+import os
+
+import numpy as np
+import pytest
+
+from mrcosim.build import REPO
+from mrcosim.exchange.hosts import SELECTORS, available, run_host
+from mrcosim.exchange.libcosim import run_ours
+from mrcosim.exchange.ssp_export import export_ssp, read_ssp, remove
+from mrcosim.master.scenario import load_scenario
+
+SCENARIOS = ("paper-table4", "controllers")
+CASES = [(s, c.name) for s in SCENARIOS for c in load_scenario(REPO / "scenarios" / f"{s}.toml").cases]
+QUICK = {("paper-table4", "fuzzy"), ("controllers", "skyhook_onoff")}
+KPI_KEYS = ("rms_body_acceleration", "rms_suspension_deflection", "rms_tyre_deflection")
+HOSTS = ("omsimulator", "omsimulator-python", "ecos")
+STOP, SEED = 2.0, 2
+
+
+def _need(host: str):
+    why = available(host) if host != "libcosim" else \
+        (None if importlib.util.find_spec("libcosimpy") else "libcosimpy is not installed")
+    if why:
+        pytest.skip(why)
+
+
+def _quick_or_all(scenario, case):
+    if (scenario, case) not in QUICK and os.environ.get("MRCOSIM_ALL_HOST_CASES") != "1":
+        pytest.skip("one case per scenario in the default run (MRCOSIM_ALL_HOST_CASES=1 for every case)")
+
+
+@pytest.fixture(scope="module")
+def archive(native_fmu_dir, tmp_path_factory):
+    made = {}
+
+    def get(scenario, case, stop=STOP, system_outputs=False):
+        key = (scenario, case, stop, system_outputs)
+        if key not in made:
+            out = tmp_path_factory.mktemp("hosts") / f"{scenario}-{case}{'-outputs' if system_outputs else ''}.ssp"
+            warmup = [] if stop > 1.0 else ["experiment.warmup=0.0"]   # a selections-only run is shorter
+            made[key] = export_ssp(REPO / "scenarios" / f"{scenario}.toml", case, out=out, seed=SEED,
+                                   fmu_dir=native_fmu_dir, stop_time=stop, system_outputs=system_outputs,
+                                   overrides=warmup)
+        return made[key]
+    return get
+
+
+def _bound_codes(path) -> dict[str, int]:
+    content = read_ssp(path)
+    try:
+        return {k: content.parameters[k.split(".")[0]][k.split(".", 1)[1]] for k in SELECTORS
+                if k.split(".", 1)[1] in content.parameters.get(k.split(".")[0], {})}
+    finally:
+        remove(content)
+
+
+@pytest.mark.parametrize("host", HOSTS)
+@pytest.mark.parametrize("scenario,case", CASES)
+def test_host_reads_back_the_selections_of_the_case(archive, host, scenario, case):
+    _need(host)
+    _quick_or_all(scenario, case)
+    path = archive(scenario, case, stop=0.01)
+    bound = _bound_codes(path)
+    assert "Controller.variant" in bound, "the case binds no controller variant: the test would prove nothing"
+    run = run_host(host, path, 0.01)
+    assert {k: run.selections[k] for k in bound} == bound
+
+
+@pytest.mark.xfail(reason="fmu-manipulation-toolbox 2.0 applies no SSP ParameterBinding (its SSP reader takes "
+                          "Components and Connections only): its container runs the FMUs' defaults", strict=True)
+@pytest.mark.parametrize("scenario,case", sorted(QUICK))
+def test_toolbox_container_reads_back_the_selections_of_the_case(archive, scenario, case):
+    _need("toolbox")
+    path = archive(scenario, case, stop=0.01, system_outputs=True)
+    run = run_host("toolbox", path, 0.01)
+    assert set(run.columns) >= {"time", "Vehicle.body_acceleration", "Controller.current"}   # outputs, linked
+    bound = _bound_codes(path)
+    assert {k: run.selections[k] for k in bound} == bound
+
+
+def _kpi_check(archive, host, scenario, case, stop):
+    path = archive(scenario, case, stop=stop, system_outputs=host == "toolbox")
+    run = run_host(host, path, stop)
+    ours = run_ours(path, coupling="jacobi").kpis
+    off = {k: run.kpis[k] / ours[k] - 1.0 for k in KPI_KEYS}
+    print(f"{host} {scenario}/{case} {stop} s: relative KPI differences {off}; {len(run.messages)} messages")
+    assert all(abs(v) <= 0.01 for v in off.values()), off
+
+
+@pytest.mark.xfail(reason="the algebraic loop (branch hosts-loop): measured up to 5.7 % off (OMSimulator) and "
+                          "1.04 % (ecos) on paper-table4/fuzzy, docs/exchange.md", strict=False)
+@pytest.mark.parametrize("host", HOSTS)
+def test_host_kpis_within_one_percent_of_ours(archive, host):
+    _need(host)
+    _kpi_check(archive, host, "paper-table4", "fuzzy", STOP)
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(reason="the algebraic loop (branch hosts-loop); the toolbox applies no binding: "
+                          "docs/exchange.md", strict=False)
+@pytest.mark.parametrize("host", HOSTS + ("toolbox",))
+@pytest.mark.parametrize("scenario,case", CASES)
+def test_host_kpis_within_one_percent_of_ours_over_10_s(archive, host, scenario, case):
+    _need(host)
+    _kpi_check(archive, host, scenario, case, 10.0)
+
+
+@pytest.mark.parametrize("scenario,case", sorted(QUICK))
+def test_libcosim_applies_the_selections_and_equals_our_jacobi_transfer(archive, scenario, case):
+    _need("libcosim")
+    from mrcosim.exchange.libcosim import compare, run_libcosim
+    path = archive(scenario, case)
+    run, mine = run_libcosim(path), run_ours(path, coupling="jacobi-transfer")
+    assert run.parameter_mismatches == [] and run.parameters_checked >= len(_bound_codes(path))
+    agreement = compare(run, mine)
+    assert agreement.time_max_abs == 0.0 and max(agreement.max_abs.values()) <= 1e-9
+    assert np.ptp(mine.columns["Controller.current"]) > 0.01   # an active law: not a trivial match

@@ -1,0 +1,84 @@
+"""Every case of scenarios/paper-table4.toml and scenarios/controllers.toml exported (native FMUs) and run in
+the third-party hosts (mrcosim.exchange.hosts) and in our master; one JSON line per host and case.
+
+    .venv/bin/python tools/host_runs.py [--stop-time 2] [--hosts omsimulator,ecos,...] [--cases fuzzy,...]
+
+Per line: the selections the host read back and those the archive binds, our KPIs (``jacobi``, the
+scenarios' coupling) next to the host's, the relative KPI differences, the largest sample difference
+per signal against our ``jacobi`` and ``jacobi-transfer`` runs, and the warning/error lines counted.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from mrcosim.build import REPO, build_all, kind_dir
+from mrcosim.exchange.hosts import HOSTS, SELECTORS, available, run_host
+from mrcosim.exchange.libcosim import run_ours
+from mrcosim.exchange.ssp_export import export_ssp, read_ssp, remove
+from mrcosim.master.scenario import load_scenario
+
+KPI_KEYS = ("rms_body_acceleration", "rms_suspension_deflection", "rms_tyre_deflection")
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--stop-time", type=float, default=2.0)
+    p.add_argument("--hosts", default=",".join(HOSTS))
+    p.add_argument("--cases", help="comma-separated case names (default: every case)")
+    p.add_argument("--seed", type=int, default=2)
+    args = p.parse_args(argv)
+    fmus = kind_dir("native")
+    if not all((fmus / f"{n}.fmu").is_file() for n in ("Road", "Vehicle", "Damper", "Controller")):
+        build_all(fmus, kind="native")
+    out = Path(tempfile.mkdtemp(prefix="host-runs-"))
+    for scenario in ("paper-table4", "controllers"):
+        path = REPO / "scenarios" / f"{scenario}.toml"
+        for case in load_scenario(path).cases:
+            if args.cases and case.name not in args.cases.split(","):
+                continue
+            ssp = export_ssp(path, case.name, out=out / f"{scenario}-{case.name}.ssp", seed=args.seed, fmu_dir=fmus,
+                             stop_time=args.stop_time)
+            # the toolbox's container takes its outputs from the System's connectors, which libcosim and
+            # ecos refuse: it gets the archive written with them
+            shown = export_ssp(path, case.name, out=out / f"{scenario}-{case.name}-outputs.ssp", seed=args.seed,
+                               fmu_dir=fmus, stop_time=args.stop_time, system_outputs=True)
+            content = read_ssp(ssp)
+            bound = {k: content.parameters[k.split(".")[0]][k.split(".", 1)[1]] for k in SELECTORS
+                     if k.split(".", 1)[1] in content.parameters.get(k.split(".")[0], {})}
+            remove(content)
+            ours = {c: run_ours(ssp, coupling=c) for c in ("jacobi", "jacobi-transfer")}
+            for host in args.hosts.split(","):
+                why = available(host)
+                row = {"scenario": scenario, "case": case.name, "host": host, "stop_time": args.stop_time}
+                if why:
+                    print(json.dumps({**row, "skipped": why}), flush=True)
+                    continue
+                try:
+                    run = run_host(host, shown if host == "toolbox" else ssp, args.stop_time)
+                except RuntimeError as exc:
+                    print(json.dumps({**row, "failed": str(exc)[-400:]}), flush=True)
+                    continue
+                row["selections"] = {k: run.selections.get(k) for k in bound}
+                row["bound"] = bound
+                row["kpis"] = {k: run.kpis.get(k) for k in KPI_KEYS}
+                row["ours"] = {k: ours["jacobi"].kpis[k] for k in KPI_KEYS}
+                row["relative"] = {k: run.kpis[k] / ours["jacobi"].kpis[k] - 1.0 for k in KPI_KEYS if k in run.kpis}
+                for c, mine in ours.items():
+                    n = min(len(mine.columns["time"]), len(run.columns["time"]))
+                    diffs = {s: float(np.max(np.abs(run.columns[s][:n] - mine.columns[s][:n])))
+                             for s in mine.columns if s != "time" and s in run.columns}
+                    worst = max(diffs, key=diffs.get)
+                    row[f"max_sample_diff_vs_{c}"] = [worst, diffs[worst]]
+                row["messages"] = len(run.messages)
+                print(json.dumps(row), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
