@@ -56,7 +56,7 @@ CONTRACT_PORTS = {
 }
 # name -> (type, unit, default); None: any default
 CONTRACT_PARAMETERS = {
-    "Road": {"roughness_class": ("String", None, "C"), "speed": ("Real", "m/s", 50.0 / 3.6),
+    "Road": {"roughness_class": ("Integer", None, "3"), "speed": ("Real", "m/s", 50.0 / 3.6),
              "seed": ("Integer", None, None)},
 }
 PORT_CASES = [(fmu, port) for fmu, ports in CONTRACT_PORTS.items() for port in ports]
@@ -168,16 +168,18 @@ def test_parameter_matches_the_contract(descriptions, fmu, param):
 
 @pytest.mark.parametrize("name", [n for n in NAMES if SPECS[n].variants],
                          ids=[n for n in NAMES if SPECS[n].variants])
-def test_variants_are_one_string_parameter_of_one_model_description(descriptions, name):
+def test_variants_are_one_selector_parameter_of_one_model_description(descriptions, name):
     spec = SPECS[name]
-    # One FMU per kind: the variant is a String parameter, so every variant has the same
-    # modelDescription, hence the same ports; the listed variants are the ones the physics accepts.
+    # One FMU per kind: the variant is a selector parameter (an Integer code, spec.SELECTOR_TYPE), so
+    # every variant has the same modelDescription, hence the same ports; the listed variants are the
+    # ones the physics accepts, each named with its code in the description.
     var = _variables(descriptions[name])[spec.variant_key]
-    assert (var.type, var.causality) == ("String", "parameter")
-    assert var.start in spec.variants
+    assert (var.type, var.causality) == ("Integer", "parameter")
     assert tuple(spec.variants) == PHYSICS_VARIANTS[spec.kind]
-    for variant in spec.variants:
-        assert variant in var.description
+    assert (str(var.min), str(var.max)) == ("1", str(len(spec.variants)))
+    assert 1 <= int(var.start) <= len(spec.variants)
+    for code, variant in enumerate(spec.variants, 1):
+        assert f"{code} = {variant}" in var.description
 
 
 # Inputs held constant in the variant runs and the C host runs (SI).
@@ -221,7 +223,8 @@ def test_each_variant_runs_and_computes_its_model(fmu_dir, tmp_path, name, varia
         settings["csv.file"] = _csv_road(tmp_path)
     inputs = INPUTS.get(name, {})
     result = simulate_fmu(str(fmu_dir / f"{name}.fmu"), start_time=0.0, stop_time=0.1, output_interval=1e-3,
-                          start_values={**settings, **inputs})
+                          start_values=compliance.with_codes(read_model_description(str(fmu_dir / f"{name}.fmu")),
+                                                             {**settings, **inputs}))
     assert result["time"][-1] == pytest.approx(0.1)
     for out in result.dtype.names[1:]:
         assert np.all(np.isfinite(result[out])), out
@@ -278,7 +281,8 @@ def test_c_host_runs_the_fmu_and_matches_fmpy(fmu_dir, c_host, tmp_path, name, d
     assert outputs == [v.name for v in descriptions[name].modelVariables if v.causality == "output"]
     assert rows.shape == (6, 1 + len(outputs))
     assert np.all(np.isfinite(rows))
-    reference = simulate_fmu(str(fmu), stop_time=0.05, output_interval=0.01, start_values=settings)
+    reference = simulate_fmu(str(fmu), stop_time=0.05, output_interval=0.01,
+                             start_values=compliance.with_codes(read_model_description(str(fmu)), settings))
     np.testing.assert_allclose(rows[:, 0], reference["time"], rtol=0, atol=1e-12)
     for i, name_ in enumerate(outputs, start=1):
         np.testing.assert_allclose(rows[:, i], reference[name_], rtol=1e-12, atol=1e-300, err_msg=name_)

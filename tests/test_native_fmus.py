@@ -428,7 +428,8 @@ def _crosscheck_run(path, name, params):
     in_csv = exp_dir / f"{name}_in.csv"
     signals = read_csv(str(in_csv)) if in_csv.is_file() else None
     return simulate_fmu(str(path), start_time=opts["StartTime"], stop_time=opts["StopTime"],
-                        output_interval=opts["StepSize"], input=signals, start_values=params)
+                        output_interval=opts["StepSize"], input=signals,
+                        start_values=compliance.with_codes(read_model_description(str(path)), params))
 
 
 @pytest.mark.parametrize("name,label,params", CASES, ids=CASE_IDS)
