@@ -30,6 +30,7 @@ import pytest
 from fmpy import read_model_description
 
 from mrcosim.build import all_specs
+from mrcosim.exchange import compliance
 from mrcosim.native import toolchain
 from mrcosim.physics import limits
 from mrcosim.spec import NOMINAL_INPUTS
@@ -80,14 +81,14 @@ BAD_CSV = {   # file name -> content
 }
 # FMU -> (id, parameter values, words the refusal message must contain)
 INVALID = {
-    "Road": [("roughness_class", {"roughness_class": "Z"}, ("'roughness_class'", "'Z'")),
-             ("profile", {"profile": "gravel"}, ("'gravel'",)),
+    "Road": [("roughness_class", {"roughness_class": 9}, ("parameter 'roughness_class' = 9",)),   # codes 1..8
+             ("profile", {"profile": 0}, ("parameter 'profile' = 0",)),
              ("csv-missing", {"profile": "csv", "csv.file": "{dir}/missing.csv"}, ("missing.csv",)),
              *[(f"csv-{Path(n).stem}", {"profile": "csv", "csv.file": "{dir}/" + n}, (n,)) for n in BAD_CSV]],
     "Vehicle": [("ms", {"ms": -1.0}, ("'ms'", "-1.0"))],
-    "Damper": [("variant", {"variant": "foo"}, ("'foo'",)),
+    "Damper": [("variant", {"variant": 5}, ("parameter 'variant' = 5",)),
                ("linear.c", {"variant": "linear", "linear.c": -1.0}, ("'linear.c'", "-1.0"))],
-    "Controller": [("variant", {"variant": "fuzzy_logic"}, ("'fuzzy_logic'",))],
+    "Controller": [("variant", {"variant": 10}, ("parameter 'variant' = 10",))],
     "Actuator": [("currents", {"currents": "0 x"}, ("'currents'", "'0 x'")),
                  ("amplitude", {"amplitude": -1.0}, ("'amplitude'", "-1.0"))],
 }
@@ -102,7 +103,7 @@ def test_tables_cover_every_fmu_and_variant():
     assert sorted(INPUTS) == sorted(n for n in SPECS if SPECS[n].by_causality("input"))
     for name, spec in SPECS.items():
         if spec.variant_key:
-            default = next(v.start for v in spec.variables if v.name == spec.variant_key)
+            default = spec.defaults()[spec.variant_key]
             used = {values.get(spec.variant_key, default) for _, values in VARIANTS[name]}
             assert used == set(spec.variants), name
 
@@ -216,7 +217,7 @@ class Script:
         return self
 
     def set(self, values: dict) -> "Script":
-        return self.add(*(self.value(k, v) for k, v in values.items()))
+        return self.add(*(self.value(k, v) for k, v in compliance.with_codes(self.md, values).items()))
 
     def initialized(self, parameters: dict, inputs: dict | None = None) -> "Script":
         return self.add("inst", "setup=0").set(parameters).add("enter").set(inputs or {}).add("exit")

@@ -26,6 +26,7 @@ from fmpy import read_model_description, simulate_fmu
 from fmpy.util import read_csv
 
 from mrcosim.build import FMUS_DIR, all_specs
+from mrcosim.exchange import compliance
 from mrcosim.native.toolchain import FMI2_CS_FUNCTIONS, binary_info
 
 FMU_NAMES = sorted(all_specs())
@@ -60,7 +61,8 @@ def _without_binaries(src: Path, dst: Path) -> Path:
 def _simulate(fmu: Path, name: str):
     md = read_model_description(str(fmu))
     inputs_file = FMUS_DIR / name / f"{name}_in.csv"
-    kwargs = {"stop_time": STOP, "output_interval": 1e-3, "start_values": SETTINGS.get(name, {}),
+    kwargs = {"stop_time": STOP, "output_interval": 1e-3,
+              "start_values": compliance.with_codes(md, SETTINGS.get(name, {})),
               "output": [v.name for v in md.modelVariables if v.causality == "output"]}
     if inputs_file.is_file():
         signals = read_csv(str(inputs_file))
