@@ -192,7 +192,7 @@ def _variables(cosim, case_values: dict, ports: bool = False) -> list[dict]:
             if var.causality != "parameter":
                 continue   # an input given a start value by the case: stays the nested FMU's business
             value = values.get(name, var.start)
-            if name in slave.choices:   # a selector: its Integer code (spec.SELECTOR_TYPE)
+            if name in slave.choices and name in values:   # the case names a selector: its Integer code
                 value = selector_code(name, slave.choices[name], value)
             out.append({"name": f"{comp}.{name}", "causality": "parameter", "component": comp, "var": var,
                         "start": _fmt(var, value),
