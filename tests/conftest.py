@@ -11,6 +11,7 @@ from pathlib import Path
 import pytest
 
 from mrcosim.build import all_specs, build_all
+from mrcosim.build_fmi3 import build_versions
 
 HERE = Path(__file__).resolve().parent
 SPECS = all_specs()
@@ -38,7 +39,7 @@ def native_fmi3_fmu_dir(tmp_path_factory) -> Path:
     """The native flavour as FMI 3.0 co-simulation, x86_64-linux binaries only (every tuple: the
     slow tests of tests/test_fmi3_native.py and its build --fmi 3 test of one FMU)."""
     out = tmp_path_factory.mktemp("fmus-native-fmi3")
-    build_all(out, kind="native", fmi="3", platforms=("x86_64-linux",))
+    build_versions(out, kind="native", fmi="3", platforms=("x86_64-linux",))
     return out
 
 

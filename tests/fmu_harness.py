@@ -243,6 +243,7 @@ class Instance3(Instance):
         self.md = md
         self.vr = {v.name: v.valueReference for v in md.modelVariables}
         self.types = {v.name: {"Float64": "Real", "Int32": "Integer"}.get(v.type, v.type) for v in md.modelVariables}
+        self.choices = selector_choices(md)
         self.inputs = [v.name for v in md.modelVariables if v.causality == "input"]
         self.outputs = [v.name for v in md.modelVariables if v.causality == "output"]
         self.input_vrs = [self.vr[n] for n in self.inputs]

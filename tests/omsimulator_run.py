@@ -5,12 +5,9 @@
 Run in a subprocess by tests/test_omsimulator.py: the library keeps global state (one model, one log file)
 and a crash in it must fail the test, not end the suite. The new Python API (``OMSimulator.SSP``) reads the
 archive as exported. It drops String ParameterBindings (it applies Real, Integer and Boolean start values
-only, issue 14), so the String parameters of the SSD (``variant`` and the like) are applied through its
-``setValue`` after instantiation: the one workaround, until the selectors are Enumerations or Integers
-(branch hosts-selectors); the output ``strings_set`` lists them. The classic C API (``Capi``, what OMEdit
-calls) cannot import the archive as exported yet (``oms_importFile`` refuses the system name "quarter-car" and
-wants its own annotation: issue 14 item 2, branch hosts-selectors), so in ``capi`` mode the same system is
-built with the classic calls from the archive's own SSD: a weakly coupled system (its default master), one
+only, issue 14), so any String parameter of the SSD is applied through its ``setValue`` after
+instantiation; the output ``strings_set`` lists them (none since the selectors are Integer codes). In
+``capi`` mode the same system is built with the classic calls from the archive's own SSD: a weakly coupled system (its default master), one
 ``oms_addSubModel`` per component with the archive's FMU, one ``oms_addConnection`` per SSD connection,
 every binding set with ``oms_setReal``/``oms_setInteger``/``oms_setString``, the exported step as its fixed
 step; nothing else is set (the algebraic-loop solver stays the default). Printed: the messages of the log counted

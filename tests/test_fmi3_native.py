@@ -27,6 +27,7 @@ from fmpy.validation import validate_fmu
 
 from fmu_harness import SPECS, Instance, Instance3, cases, random_inputs, resolve, run_sequence
 from mrcosim import build, build_fmi3, crosscheck
+from mrcosim.build_fmi3 import build_versions
 from mrcosim.native.toolchain import binary_info
 from test_native_fmus import _crosscheck_run, road_csv  # noqa: F401 (road_csv: a fixture used here)
 
@@ -100,7 +101,7 @@ def all_tuples(tmp_path_factory):
     """name -> unzipped FMI 3.0 archive with binaries for every platform tuple (slow tests)."""
     out = tmp_path_factory.mktemp("fmi3-all-tuples")
     return {p.stem: Path(extract(str(p), unzipdir=str(out / p.stem)))
-            for p in build.build_all(out / "fmus", kind="native", fmi="3")}
+            for p in build_versions(out / "fmus", kind="native", fmi="3")}
 
 
 def _check_exports(directory, name, platform):
@@ -130,7 +131,7 @@ def test_fmi3_sources_name_what_to_compile(unzipped, name):
 
 
 def test_fmi3_rebuild_is_byte_identical(native_fmi3_fmu_dir, tmp_path):
-    again = build.build_all(tmp_path, ["Actuator"], fmi="3", platforms=("x86_64-linux",))[0]
+    again = build_versions(tmp_path, ["Actuator"], fmi="3", platforms=("x86_64-linux",))[0]
     assert again.read_bytes() == (native_fmi3_fmu_dir / "Actuator.fmu").read_bytes()
 
 
@@ -150,7 +151,7 @@ def test_build_cli_fmi3_writes_the_same_file_name(tmp_path, capsys):
 
 def test_python_flavour_has_no_fmi3(tmp_path):
     with pytest.raises(build.BuildError, match="native kind only"):
-        build.build_all(tmp_path, ["Actuator"], kind="python", fmi="3")
+        build_versions(tmp_path, ["Actuator"], kind="python", fmi="3")
 
 
 # ------------------------------------------------------------------ parity with FMI 2.0 CS

@@ -7,10 +7,10 @@ diverged). Now the Controller's current has no direct feedthrough (one sample of
 mrcosim.reference), so the FMUs' ModelStructure declares no loop and OMSimulator has nothing to solve.
 
 The exported paper-table4 fuzzy SSP runs for 1 s with default settings through both of OMSimulator's APIs
-(tests/omsimulator_run.py): the new Python API on the archive as exported, applying the String parameters
-that this OMSimulator drops through its setValue (the one workaround), and the classic C API on the same
-system built with oms_addSubModel/oms_addConnection from the archive's SSD, because oms_importFile still
-refuses the archive on its system name and annotation (issue 14 item 2, branch hosts-selectors). Each log
+(tests/omsimulator_run.py): the new Python API on the archive as exported (its selectors are Integer codes,
+which OMSimulator applies; String bindings, which it drops, are none left), and the classic C API on the same
+system built with oms_addSubModel/oms_addConnection from the archive's SSD (oms_importFile of the archive
+itself: tests/test_hosts.py). Each log
 must hold no "Alg. loop", no "KINSol failed", no warning and no error, the fuzzy controller must really run
 (non-zero current), and the body acceleration must follow `mrcosim run` of the same case at every
 communication point (within 1e-4 of its range). Skipped with the reason where ../shared/hosts is absent.
@@ -76,8 +76,9 @@ def test_omsimulator_default_settings_log_no_loop_and_no_solver_message(omsimula
     assert omsimulator_fuzzy["counts"][message] == 0, omsimulator_fuzzy["problems"]
 
 
-def test_omsimulator_runs_the_fuzzy_controller(omsimulator_fuzzy):
-    assert "Controller.variant=fuzzy" in omsimulator_fuzzy["strings_set"]
+def test_omsimulator_runs_the_fuzzy_controller_from_the_archives_own_bindings(omsimulator_fuzzy):
+    """The selectors are Integer codes, which OMSimulator applies: nothing is set by hand any more."""
+    assert omsimulator_fuzzy["strings_set"] == []
     current = np.array(omsimulator_fuzzy["columns"]["Controller.current"])
     assert current.max() > 0.01     # passive would be 0 A throughout
 

@@ -673,35 +673,13 @@ def fmi_dir(kind: str, fmi: str, root: Path | None = None) -> Path:
 
 
 def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind: str = DEFAULT_KIND,
-              platforms: tuple[str, ...] | None = None, fmi: str = DEFAULT_FMI) -> list[Path]:
-    """Build the named FMUs (default: all) of ``kind`` into ``out_dir`` (default ``kind_dir(kind)``).
+              platforms: tuple[str, ...] | None = None) -> list[Path]:
+    """Build the named FMI 2.0 FMUs (default: all) of ``kind`` into ``out_dir`` (default ``kind_dir(kind)``).
 
     ``kind="all"`` builds both kinds, each into ``out_dir/<kind>`` (default build/fmus/<kind>).
-    ``fmi``: "2" (FMI 2.0 co-simulation), "3" (FMI 3.0 co-simulation, native only:
-    ``mrcosim.build_fmi3``) or "all": each version into ``out_dir/fmi<V>`` (default ``fmi_dir``).
-    ``platforms``: FMI 2.0 platforms (default NATIVE_PLATFORMS), or FMI 3.0 platform tuples.
+    ``platforms``: default NATIVE_PLATFORMS. FMI 3.0 and both versions: ``mrcosim.build_fmi3.build_versions``.
     """
-    specs = all_specs()
-    unknown = sorted(set(names or []) - set(specs))
-    if unknown:
-        raise BuildError(f"unknown FMU(s) {unknown}; known: {sorted(specs)}")
-    if fmi == "all":
-        return [p for v in FMI_VERSIONS
-                for p in build_all(Path(out_dir) / f"fmi{v}" if out_dir is not None else None, names, kind,
-                                   platforms, v)]
-    if fmi not in FMI_VERSIONS:
-        raise BuildError(f"unknown FMI version '{fmi}'; known: {', '.join(FMI_VERSIONS)}, all")
-    if fmi == "3":
-        from . import build_fmi3
-        kind = "native" if kind == "all" else kind   # the only kind with FMI 3.0
-        if kind != "native":
-            raise BuildError(f"FMI 3.0 is built for the native kind only (the {kind} flavour's runtime, pythonfmu, "
-                             f"is FMI 2.0)")
-        out = Path(out_dir) if out_dir is not None else fmi_dir(kind, fmi)
-        # FMI 2.0 platform names stand for their FMI 3.0 tuples (darwin64: both architectures)
-        tuples = tuple(dict.fromkeys(t for p in platforms for t in FMI3_TUPLES.get(p, (p,)))) if platforms \
-            else tuple(build_fmi3.FMI3_PLATFORMS)
-        return [build_fmi3.build_native_fmu(specs[n], out, tuples) for n in (names or specs)]
+    specs = check_names(names)
     platforms = platforms or NATIVE_PLATFORMS
     if kind == "all":
         return [p for k in KINDS for p in build_all(kind_dir(k, out_dir), names, k, platforms)]
@@ -709,6 +687,15 @@ def build_all(out_dir: Path | None = None, names: list[str] | None = None, kind:
         raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}, all")
     out = Path(out_dir) if out_dir is not None else kind_dir(kind)
     return [build_fmu(specs[n], out, kind, platforms) for n in (names or specs)]
+
+
+def check_names(names: list[str] | None) -> dict[str, ComponentSpec]:
+    """Every spec, once the named FMUs are known to be ours."""
+    specs = all_specs()
+    unknown = sorted(set(names or []) - set(specs))
+    if unknown:
+        raise BuildError(f"unknown FMU(s) {unknown}; known: {sorted(specs)}")
+    return specs
 
 
 # ------------------------------------------------------------------ native flavour: the archive

@@ -86,6 +86,8 @@ def model_description(spec: ComponentSpec, token: str) -> bytes:
         has_start = var.causality != "output" or var.exact_start
         if var.unit and element == "Float64":
             attrs["unit"] = var.unit
+        if var.choices:   # a selector: its codes, as in FMI 2.0 (build.model_description)
+            attrs.update({"min": "1", "max": str(len(var.choices))})
         if has_start and element != "String":
             attrs["start"] = _start(var)
         node = SubElement(mvars, element, attrs)
@@ -160,3 +162,28 @@ def build_native_fmu(spec: ComponentSpec, out_dir: Path, platforms: tuple[str, .
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     return build._write_archive(files, out_dir / f"{spec.name}.fmu")
+
+
+def build_versions(out_dir: Path | None = None, names: list[str] | None = None, kind: str = build.DEFAULT_KIND,
+                   platforms: tuple[str, ...] | None = None, fmi: str = build.DEFAULT_FMI) -> list[Path]:
+    """``mrcosim build --fmi``: ``fmi`` "2" (``build.build_all``), "3" (FMI 3.0 co-simulation, native only)
+    or "all": each version into ``out_dir/fmi<V>`` (default ``build.fmi_dir``). ``platforms``: FMI 2.0
+    platform names (for FMI 3.0 they stand for their tuples, darwin64 for both architectures) or FMI 3.0
+    tuples."""
+    if fmi == "all":
+        return [p for v in build.FMI_VERSIONS
+                for p in build_versions(Path(out_dir) / f"fmi{v}" if out_dir is not None else None, names, kind,
+                                        platforms, v)]
+    if fmi not in build.FMI_VERSIONS:
+        raise build.BuildError(f"unknown FMI version '{fmi}'; known: {', '.join(build.FMI_VERSIONS)}, all")
+    if fmi == "2":
+        return build.build_all(out_dir, names, kind, platforms)
+    specs = build.check_names(names)
+    kind = "native" if kind == "all" else kind   # the only kind with FMI 3.0
+    if kind != "native":
+        raise build.BuildError(f"FMI 3.0 is built for the native kind only (the {kind} flavour's runtime, "
+                               f"pythonfmu, is FMI 2.0)")
+    out = Path(out_dir) if out_dir is not None else build.fmi_dir(kind, fmi)
+    tuples = tuple(dict.fromkeys(t for p in platforms for t in build.FMI3_TUPLES.get(p, (p,)))) if platforms \
+        else tuple(FMI3_PLATFORMS)
+    return [build_native_fmu(specs[n], out, tuples) for n in (names or specs)]

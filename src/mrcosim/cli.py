@@ -14,14 +14,15 @@ from .errors import UserError
 
 
 def cmd_build(args) -> int:
-    from .build import DEFAULT_FMI, DEFAULT_KIND, BuildError, build_all, this_platform
+    from .build import DEFAULT_FMI, DEFAULT_KIND, BuildError, this_platform
+    from .build_fmi3 import build_versions
     from fmpy.validation import validate_fmu
     kind = args.kind or DEFAULT_KIND
     fmi = args.fmi or DEFAULT_FMI
     platforms = tuple(dict.fromkeys(this_platform() if p == "this" else p for p in args.platform)) \
         if args.platform else None
     try:
-        paths = build_all(Path(args.out) if args.out else None, args.names or None, kind, platforms, fmi)
+        paths = build_versions(Path(args.out) if args.out else None, args.names or None, kind, platforms, fmi)
     except BuildError as exc:
         raise UserError(str(exc)) from None
     failed = 0

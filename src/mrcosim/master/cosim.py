@@ -543,7 +543,8 @@ def selector_choices(md) -> dict[str, tuple[str, ...]]:
     for v in md.modelVariables:
         if v.causality != "parameter":
             continue
-        if v.name in ours and v.type == SELECTOR_TYPE and str(v.min) == "1" and str(v.max) == str(len(ours[v.name])):
+        if v.name in ours and v.type in (SELECTOR_TYPE, "Int32") and str(v.min) == "1" \
+                and str(v.max) == str(len(ours[v.name])):   # Int32: FMI 3.0's name of the same type
             out[v.name] = ours[v.name]
         elif v.type == "Enumeration" and v.declaredType is not None:
             items = sorted(v.declaredType.items, key=lambda i: int(i.value))
