@@ -74,7 +74,6 @@ import math
 from collections.abc import Mapping
 
 import numpy as np
-from scipy import fft as _fft
 
 __all__ = [
     "WEIGHTINGS",
@@ -223,6 +222,7 @@ def weighted_signal(signal, fs: float, weighting: str = "Wk") -> np.ndarray:
     fs = _positive(fs, "fs", "Hz")
     _weighting_parameters(weighting)
     pad = int(math.ceil(_PAD_TIME_CONSTANTS / _slowest_decay_rate(weighting) * fs))
+    from scipy import fft as _fft   # here, not at the top: importing the CLI must not cost scipy (issue 17)
     m = _fft.next_fast_len(x.size + pad, real=True)
     spectrum = _fft.rfft(x, m)
     response = frequency_response(_fft.rfftfreq(m, 1.0 / fs), weighting)
@@ -231,6 +231,7 @@ def weighted_signal(signal, fs: float, weighting: str = "Wk") -> np.ndarray:
 
 def _periodic_weighted_rms(x: np.ndarray, fs: float, weighting: str) -> float:
     n = x.size
+    from scipy import fft as _fft
     spectrum = _fft.rfft(x)
     gain = np.abs(frequency_response(_fft.rfftfreq(n, 1.0 / fs), weighting))
     # One-sided Parseval: every bin but DC (and Nyquist, for even n) stands for two.
