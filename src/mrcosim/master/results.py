@@ -201,6 +201,40 @@ def comparison_table(result) -> str:
     return title + "\n" + _format(head, rows)
 
 
+# The time-history figure is 10 in wide at 110 dpi: about 1000 pixel columns for the axes. Drawing more
+# points than two per column changes no pixel but cost 86 % of a short run (issue 17), so each series is
+# cut into this many buckets and only each bucket's minimum and maximum are drawn.
+PLOT_BUCKETS = 2000
+
+
+def decimate(t: np.ndarray, y: np.ndarray, buckets: int = PLOT_BUCKETS) -> tuple[np.ndarray, np.ndarray]:
+    """(t, y) reduced to each bucket's minimum and maximum, in time order, so that peaks stay visible.
+
+    ``buckets`` consecutive slices of (nearly) equal length; a series no longer than ``2 * buckets`` is
+    returned whole. A NaN in a bucket is kept as the bucket's value (a gap in the plot, as undecimated).
+    """
+    t, y = np.asarray(t), np.asarray(y)
+    n = len(y)
+    if n <= 2 * buckets:
+        return t, y
+    edges = np.linspace(0, n, buckets + 1).astype(np.intp)
+    starts = edges[:-1]
+    # np.minimum propagates NaN, so a bucket holding one has NaN as its minimum and maximum
+    lo = np.minimum.reduceat(y, starts)
+    hi = np.maximum.reduceat(y, starts)
+    # each extreme's index (argmin has no reduceat): the first position in its bucket holding that value
+    bucket = np.repeat(np.arange(buckets), np.diff(edges))
+    idx = np.arange(n)
+    big = n + 1
+    at_lo = np.where((y == lo[bucket]) | (np.isnan(y) & np.isnan(lo[bucket])), idx, big)
+    at_hi = np.where((y == hi[bucket]) | (np.isnan(y) & np.isnan(hi[bucket])), idx, big)
+    i_lo = np.minimum.reduceat(at_lo, starts)
+    i_hi = np.minimum.reduceat(at_hi, starts)
+    # per bucket the earlier extreme first: buckets are in order, so the kept indices are increasing
+    keep = np.stack([np.minimum(i_lo, i_hi), np.maximum(i_lo, i_hi)], axis=1).ravel()
+    return t[keep], y[keep]
+
+
 def plot(result, out: Path) -> list[Path]:
     import matplotlib
     matplotlib.use("Agg")
@@ -216,7 +250,7 @@ def plot(result, out: Path) -> list[Path]:
         run = result.runs_of(name)[0]
         for ax, (sig, label) in zip(axes, signals):
             if sig in run.columns:
-                ax.plot(run.columns["time"], run.columns[sig], lw=0.8, label=run.label)
+                ax.plot(*decimate(run.columns["time"], run.columns[sig]), lw=0.8, label=run.label)
                 ax.set_ylabel(label)
     axes[-1].set_xlabel("time [s]")
     axes[0].legend(loc="upper right", fontsize="small")
