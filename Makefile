@@ -25,8 +25,10 @@ run: $(STAMP)
 	$(BIN)/mrcosim catalogue
 	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4
 
+# On every core (pytest-xdist; --dist loadscope keeps each module's fixtures on one worker). The workers
+# share one build of the FMUs (tests/conftest.py). `pytest -q` alone still runs the suite serially.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n auto --dist loadscope
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import shutil
+import stat
 import sys
 import sysconfig
 import tempfile
@@ -17,20 +18,49 @@ SPECS = all_specs()
 FMU_NAMES = sorted(SPECS)
 
 
+def _shared_folder(tmp_path_factory) -> Path:
+    """A folder every pytest-xdist worker of this run shares, readable by this user only.
+
+    Under xdist each worker's base temp dir is ``<run>/popen-gwN``; ``<run>`` (pytest's own per-run
+    folder under a 0700 ``pytest-of-<user>``) is common to the workers. Serial runs use the base temp dir.
+    Nothing in it is trusted that another user could have put there: it must be ours, a real folder, 0700.
+    """
+    base = tmp_path_factory.getbasetemp()
+    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    folder = root / "fmus-shared"
+    folder.mkdir(mode=0o700, exist_ok=True)
+    info = folder.lstat()
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
+        pytest.fail(f"{folder}: the shared FMU folder must be a folder of this user's, mode 0700 "
+                    f"(mode {oct(stat.S_IMODE(info.st_mode))}, owner {info.st_uid})")
+    return folder
+
+
+def _built_once(tmp_path_factory, kind: str) -> Path:
+    """Every FMU of ``kind``, built once per test run however many xdist workers ask.
+
+    The first worker builds under the lock; the next one runs the same build, which finds every binary's
+    build key matching (build.py ``_previous_binaries``) and so compiles nothing; its archives are the
+    same bytes, each put in place by one rename.
+    """
+    from filelock import FileLock
+    shared = _shared_folder(tmp_path_factory)
+    out = shared / kind
+    with FileLock(str(shared / f"{kind}.lock")):
+        build_all(out, kind=kind)
+    return out
+
+
 @pytest.fixture(scope="session")
 def fmu_dir(tmp_path_factory) -> Path:
     """The Python flavour of every FMU (the pythonfmu runtime behind the FMI 2.0 guard)."""
-    out = tmp_path_factory.mktemp("fmus")
-    build_all(out, kind="python")
-    return out
+    return _built_once(tmp_path_factory, "python")
 
 
 @pytest.fixture(scope="session")
 def native_fmu_dir(tmp_path_factory) -> Path:
     """The native flavour of every FMU, binaries for linux64, win64 and darwin64 (cross-compiled once)."""
-    out = tmp_path_factory.mktemp("fmus-native")
-    build_all(out, kind="native")
-    return out
+    return _built_once(tmp_path_factory, "native")
 
 
 @pytest.fixture(scope="session")

@@ -36,6 +36,7 @@ from __future__ import annotations
 import hashlib
 import io
 import json
+import os
 import re
 import shutil
 import subprocess
@@ -548,9 +549,15 @@ def _write_archive(files: dict[str, bytes], target: Path, keys: dict[str, str] |
             info.external_attr = 0o644 << 16
             info.create_system = 3
             zf.writestr(info, files[name])
-    tmp = target.with_suffix(".fmu.part")
-    tmp.write_bytes(buffer.getvalue())
-    tmp.replace(target)
+    # one .part file per process: two builds into one folder (the test workers, two `make run`s) never
+    # write into each other's file, and the rename makes whichever finishes last the complete archive
+    tmp = target.with_name(f"{target.name}.{os.getpid()}.part")
+    try:
+        tmp.write_bytes(buffer.getvalue())
+        tmp.replace(target)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     return target
 
 
