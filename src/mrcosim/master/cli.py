@@ -28,7 +28,8 @@ def cmd_run(args) -> int:
         else:
             scenario = load_scenario(source, overrides)
         out = Path(args.out) if args.out else Path("out") / scenario.name
-        if getattr(args, "jobs", 1) == 1 or extracted is not None:
+        from ..sweep.cli import runs_in_process
+        if extracted is not None or runs_in_process(scenario, args):
             result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True)
         else:   # the cases x seeds on the sweep engine (same results, same files, same order)
             from ..sweep.cli import run_on_engine

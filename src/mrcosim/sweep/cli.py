@@ -18,12 +18,35 @@ def _positive_int(text: str) -> int:
     return n
 
 
+# When `mrcosim run` without --jobs starts workers (issue 17): a run costs about STEP_COST_S per macro step
+# in process (paper-table4: 15 runs of 10 000 steps in 10.4 s with --jobs 1, set-up, KPIs and writing
+# included), the engine about ENGINE_STARTUP_S before its first step (its 15.2 s on two workers). Workers
+# are started only when the estimated in-process time pays that start-up PAYS_OFF times over.
+STEP_COST_S = 70e-6
+ENGINE_STARTUP_S = 4.0
+PAYS_OFF = 4
+
+
 def add_jobs_argument(p) -> None:
     p.add_argument("--jobs", type=_positive_int, default=None, metavar="N",
-                   help="run the cases x seeds as N worker processes on the sweep engine (default: one per "
-                        "core; 1 = in this process); results and files are the same as a sequential run")
+                   help="run the cases x seeds as N worker processes on the sweep engine (1 = in this "
+                        "process); results and files are the same either way. Default: in this process "
+                        f"unless runs x macro steps x {STEP_COST_S * 1e6:g} us is at least {PAYS_OFF} times "
+                        f"the engine's start-up of about {ENGINE_STARTUP_S:g} s, then one worker per core")
     p.add_argument("--scheduler", metavar="ADDRESS",
                    help="run on an existing Dask cluster (tcp://host:8786; default $DASK_SCHEDULER_ADDRESS)")
+
+
+def runs_in_process(scenario, args) -> bool:
+    """``mrcosim run``: in this process for --jobs 1, or with neither --jobs nor --scheduler when the work
+    is too small to pay the engine's start-up (STEP_COST_S, ENGINE_STARTUP_S, PAYS_OFF above)."""
+    jobs = getattr(args, "jobs", None)
+    if jobs is not None:
+        return jobs == 1
+    if getattr(args, "scheduler", None):
+        return False
+    runs = len(scenario.cases) * len(scenario.experiment.seeds or (None,))
+    return runs < 2 or runs * scenario.experiment.n_steps * STEP_COST_S < PAYS_OFF * ENGINE_STARTUP_S
 
 
 def run_on_engine(scenario, args, fmu_dir, out):
