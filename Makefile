@@ -26,9 +26,11 @@ run: $(STAMP)
 	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4
 
 # On every core (pytest-xdist; --dist loadscope keeps each module's fixtures on one worker). The workers
-# share one build of the FMUs (tests/conftest.py). `pytest -q` alone still runs the suite serially.
+# share one build of the FMUs (tests/conftest.py). Tests marked `alone` (timing-dependent) run after, on
+# their own. `pytest -q` still runs the whole suite serially.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadscope
+	$(BIN)/python -m pytest -q -n auto --dist loadscope -m "not slow and not alone"
+	$(BIN)/python -m pytest -q -m "alone and not slow"
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

@@ -345,6 +345,7 @@ def test_ctrl_c_stops_at_the_next_communication_point(fmu_dir, tmp_path):
     assert read_csv(out / "passive-0A" / "results.csv")["time"].size == 401
 
 
+@pytest.mark.alone   # its SIGINT comes 4 s after the workers are up: a busy core leaves no run finished
 def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_worker(native_fmu_dir, tmp_path):
     """A real SIGINT to `mrcosim run --jobs 2` (the default path): exit 130, the runs that finished are
     written, the others marked, no worker process left."""
