@@ -28,9 +28,9 @@ def cmd_run(args) -> int:
         else:
             scenario = load_scenario(source, overrides)
         out = Path(args.out) if args.out else Path("out") / scenario.name
-        # --jobs and its engine come from the sweep layer above (mrcosim.sweep.cli.register adds them)
+        # --jobs, its engine and when to use it come from the sweep layer above (mrcosim.sweep.cli.register)
         on_engine = getattr(args, "run_on_engine", None)
-        if on_engine is None or args.jobs == 1 or extracted is not None:
+        if on_engine is None or extracted is not None or args.runs_in_process(scenario, args):
             result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True)
         else:   # the cases x seeds on the sweep engine (same results, same files, same order)
             result = on_engine(scenario, args, fmu_dir, out)
