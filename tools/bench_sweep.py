@@ -47,9 +47,9 @@ sys.path.insert(0, str(ROOT / "tools"))
 SCENARIO = ROOT / "scenarios" / "paper-table4.toml"
 
 
-def make_sweep(tmp: Path, k: int, stop_time: float, engine: str = "master"):
+def make_sweep(tmp: Path, k: int, stop_time: float, engine: str = "master", warm: int = 4):
     from mrcosim.sweep.definition import load_sweep
-    masses = [350.0 + 10.0 * i for i in range(k + 4)]   # 4 more for the warm-up points
+    masses = [350.0 + 10.0 * i for i in range(k + warm)]   # ``warm`` more for the warm-up points
     path = tmp / "bench.toml"
     path.write_text(f"""[sweep]
 scenario = "{SCENARIO}"
@@ -116,6 +116,55 @@ def bench_engine(k: int, stop_time: float, engine: str = "master") -> dict:
     return out
 
 
+def _yardstick_point(scenario) -> dict:
+    """One point as a user's script runs it: ``run`` on the point's scenario, the FMUs of the build folder."""
+    from mrcosim.master.run import run
+    return {k: float(v) for k, v in run(scenario).runs[0].kpis.items()}
+
+
+def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
+    """``mrcosim sweep`` on 2 workers against the yardstick, back to back, ``repeats`` times each (alternating):
+    a ``multiprocessing.Pool(2)`` mapping ``mrcosim.master.run.run`` over the same K points, from this process.
+
+    Both are timed whole, start-up of the pool or of the cluster included (what a command or a script costs):
+    the sweep through ``study.run_sweep`` (the command without argument parsing and imports, table written,
+    no plots), the pool from ``Pool(2)`` to its close. Parallel efficiency of the engine: its in-process run of
+    the K points (``Engine(workers=1)``, what ``--workers 1`` does) / (2 x its warm 2-worker map)."""
+    import multiprocessing
+    import tempfile
+    from mrcosim.sweep.engine import Engine
+    from mrcosim.sweep.study import bundle_for, make_tasks, run_sweep
+    tmp = Path(tempfile.mkdtemp(prefix="bench_yardstick_"))
+    sweep = make_sweep(tmp, k, stop_time, warm=0)
+    bundle, system_file = bundle_for(sweep.scenario)
+    tasks = [t for _, t in make_tasks(sweep, bundle, system_file, False)]
+    sweeps, pools = [], []
+    for i in range(repeats):
+        t = time.perf_counter()
+        ctx = multiprocessing.get_context("spawn")   # what a script gets on macOS and Windows, and the cluster does
+        with ctx.Pool(2) as pool:
+            yard = pool.map(_yardstick_point, [task.scenario for task in tasks], chunksize=1)
+        pools.append(time.perf_counter() - t)
+        t = time.perf_counter()
+        outcome = run_sweep(sweep, tmp / f"out{i}", workers=2, progress=False, plots=False)
+        sweeps.append(time.perf_counter() - t)
+    by_key = {task.key: i for i, task in enumerate(tasks)}
+    rows = sorted((r for r in outcome.rows if r["key"] in by_key), key=lambda r: by_key[r["key"]])
+    sweep_kpis = [r["kpis"] for r in rows]
+    with Engine(workers=1) as engine:
+        serial_s, serial = timed_map(engine, tasks, bundle)
+    with Engine(workers=2) as engine:
+        timed_map(engine, tasks[:2], bundle)   # warm: bundle folder made, FMU code imported on both
+        par_s, par = timed_map(engine, tasks, bundle)
+    return {"points": k, "stop_time": stop_time, "pool_s": pools, "sweep_s": sweeps,
+            "ratio_points_per_hour": [p / s for p, s in zip(pools, sweeps)],
+            "kpis_identical": sweep_kpis == yard and len(rows) == k,
+            "serial_s": serial_s, "warm_2_workers_s": par_s, "efficiency": serial_s / (2 * par_s),
+            "engine_kpis_identical": sorted(map(str, (r["kpis"] for r in par))) == sorted(map(str, yard))
+            and [r["kpis"] for r in serial] == yard,
+            "load": os.getloadavg()[0]}
+
+
 def bench_tune() -> dict:
     """The same search with the product's engine (2 workers) and with the pure-Python loop (tools/pure_loop.py)."""
     import math
@@ -169,7 +218,23 @@ def main(argv=None) -> int:
     ap.add_argument("--engine", choices=("master", "container"), default="master",
                     help="the scenario's experiment.engine for every point (master/engines.py)")
     ap.add_argument("--json", type=Path)
+    ap.add_argument("--yardstick", action="store_true",
+                    help="only the sweep on 2 workers against multiprocessing.Pool(2) over run() (issue 17)")
+    ap.add_argument("--repeats", type=int, default=3, help="back-to-back pairs for --yardstick")
     args = ap.parse_args(argv)
+    if args.yardstick:
+        y = bench_yardstick(args.points, args.stop_time, args.repeats)
+        print(f"{y['points']} points of {y['stop_time']:g} s (load average {y['load']:.1f} on {os.cpu_count()} cores), "
+              f"back to back, whole (start-up included):")
+        for p, s_, r in zip(y["pool_s"], y["sweep_s"], y["ratio_points_per_hour"]):
+            print(f"  Pool(2) over run(): {p:.2f} s; sweep on 2 workers: {s_:.2f} s; "
+                  f"points per hour sweep / Pool(2): {r:.3f}")
+        print(f"  KPIs of the sweep identical to the Pool(2)'s run(): {y['kpis_identical']}")
+        print(f"  engine, warm: in process {y['serial_s']:.2f} s, 2 workers {y['warm_2_workers_s']:.2f} s, "
+              f"parallel efficiency {y['efficiency']:.3f}; KPIs identical: {y['engine_kpis_identical']}")
+        if args.json:
+            args.json.write_text(json.dumps({"yardstick": y}, indent=1) + "\n")
+        return 0
     res = {"engine": bench_engine(args.points, args.stop_time, args.engine)}
     e = res["engine"]
     print(f"{e['points']} points of {e['stop_time']:g} s simulated (engine {e['engine']}), "

@@ -293,18 +293,18 @@ def interruptible():
         signal.signal(signal.SIGINT, previous)
 
 
-def check_parameter_ranges(plans) -> None:
+def check_parameter_ranges(plans, checked: set | None = None) -> None:
     """Instantiate and initialize each distinct (component, FMU, values) of every run once, then free it, so
     that a value only the FMU checks (a range, say ``ms = -1``) fails before the first run steps.
-    ConfigurationError naming the run, the FMU and its message."""
-    seen = set()
+    ConfigurationError naming the run, the FMU and its message. ``checked``: the keys that passed in earlier
+    calls on the same FMU files (a sweep worker's, sweep/point.py), skipped and added to."""
+    seen = set() if checked is None else checked
     for case, seed, cosim, _ in plans:
         for name, slave in cosim.slaves.items():
             values = cosim.parameters.get(name, {})
-            key = (name, str(slave.path), repr(sorted(values.items())))
+            key = (name, str(slave.path), repr(sorted(values.items())), cosim.start_time, cosim.stop_time)
             if key in seen:
                 continue
-            seen.add(key)
             label = case.name if seed is None else f"{case.name}-seed{seed}"
             try:
                 slave.instantiate(cosim.start_time, cosim.stop_time)
@@ -313,26 +313,28 @@ def check_parameter_ranges(plans) -> None:
                 slave.call("exitInitializationMode", cosim.start_time, slave.fmu.exitInitializationMode)
             except CoSimulationError as exc:
                 raise ConfigurationError(f"case '{label}': {exc} (checked before any run started)") from None
+            else:
+                seen.add(key)
             finally:
                 slave.free()
-                if slave.unzipdir:
+                if slave.unzipdir and slave.unzipdir != str(slave.path):   # an unpacked FMU folder is not ours
                     shutil.rmtree(slave.unzipdir, ignore_errors=True)
                     slave.unzipdir = None
 
 
 def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
-        progress: bool = False) -> Result:
+        progress: bool = False, checked: set | None = None) -> Result:
     """Run a scenario (path, dict or Scenario) and return its Result; write files if ``out`` is given.
 
     Ctrl-C: RunInterrupted (module docstring); ``out`` unusable or a disk error: results.OutputError (after
-    the runs, with the Result as its ``result``)."""
+    the runs, with the Result as its ``result``). ``checked``: see ``check_parameter_ranges``."""
     from .results import OutputError, check_output, output_lock, write_results
     scenario = source if isinstance(source, Scenario) else load_scenario(source, overrides)
     if out is not None:
         check_output(Path(out))
     with interruptible() as stop:
         system, plans = prepare(scenario, fmu_dir)
-        check_parameter_ranges(plans)
+        check_parameter_ranges(plans, checked)
         with output_lock(Path(out)) if out is not None else contextlib.nullcontext():
             result = _run_plans(scenario, plans, stop, progress)
             if out is not None and result.runs:   # interrupted before the first step: nothing replaces the old

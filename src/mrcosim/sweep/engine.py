@@ -42,7 +42,8 @@ import uuid
 from typing import Callable, Iterable
 
 from ..archive import scratch_dir, temp_dir_env
-from .point import STATUS_FAILED, STATUS_LOST, Bundle, PointTask, check_result, run_point
+from .point import (STATUS_FAILED, STATUS_LOST, Bundle, PointTask, check_result, release_worker_folders,
+                    reuse_worker_folders, run_point)
 
 WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 """Dask settings for the LocalCluster's workers; for a cluster's own workers, set them in their
@@ -101,6 +102,8 @@ class Engine:
         self._cluster = None
         self._scratch = None   # the LocalCluster workers' temp dir
         self._shared: dict[str, object] = {}   # bundle digest -> its scattered future
+        self._reusing = False   # in process: this engine asked for bundle folders to be reused
+        self._plugin = None     # on workers: the name of this engine's BundleFolders plugin
 
     @property
     def in_process(self) -> bool:
@@ -116,7 +119,12 @@ class Engine:
         return f"a local Dask cluster of {self.workers} worker processes"
 
     def __enter__(self) -> "Engine":
-        if self.in_process or self.client is not None:
+        if self.in_process:
+            reuse_worker_folders()   # one bundle folder for every point of this engine (point.worker_folder)
+            self._reusing = True
+            return self
+        if self.client is not None:
+            self._reuse_on_workers()
             return self
         import dask
         from distributed import Client, LocalCluster
@@ -146,7 +154,14 @@ class Engine:
             if not self.dashboard:
                 from .cluster import NoHttp
                 self.client.register_plugin(NoHttp())
+        self._reuse_on_workers()
         return self
+
+    def _reuse_on_workers(self) -> None:
+        """Each worker writes and extracts a bundle once, not once per point (point.worker_folder)."""
+        from .cluster import BundleFolders
+        self._plugin = f"mrcosim-bundle-folders-{uuid.uuid4().hex[:12]}"
+        self.client.register_plugin(BundleFolders(self._plugin))
 
     def _connect(self, Client):
         from distributed.security import Security
@@ -167,6 +182,13 @@ class Engine:
         if self._shared and self.client is not None:
             self.client.cancel(list(self._shared.values()))
         self._shared.clear()
+        if self._reusing:
+            self._reusing = False
+            release_worker_folders()
+        if self._plugin is not None and self.client is not None:
+            if self._cluster is None:   # a cluster's workers outlive the engine: they remove its folders now
+                self.client.unregister_worker_plugin(self._plugin)
+            self._plugin = None   # the LocalCluster's go with its workers and its scratch dir
         if self._own_client and self.client is not None:
             self.client.close()
             self.client = None

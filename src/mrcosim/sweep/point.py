@@ -16,6 +16,7 @@ not travel with the bundle (the FMUs' own resources do).
 """
 from __future__ import annotations
 
+import atexit
 import contextlib
 import dataclasses
 import hashlib
@@ -24,7 +25,9 @@ import math
 import os
 import shutil
 import socket
+import stat
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -88,6 +91,121 @@ def materialized(bundle: Bundle):
         shutil.rmtree(folder, ignore_errors=True)
 
 
+@dataclass
+class _WorkerFolder:
+    """What one process prepared for one bundle: its private folder (and the identity it had when made) and
+    the (component, FMU, values, times) whose range check passed there."""
+    folder: Path
+    stat: tuple[int, int]
+    checked: set = dataclasses.field(default_factory=set)
+
+
+_WORKER_FOLDERS: dict[tuple[int, int, str], _WorkerFolder] = {}
+"""(process id, thread, bundle digest) -> the folder this thread wrote that bundle into: in this process's
+memory only, so a forked child (another pid) never takes its parent's, nothing on disk is ever looked up,
+and two threads of one worker never load one extracted library at the same time."""
+_REUSING: dict[int, int] = {}
+"""process id -> how many engines (or worker plugins) asked this process to reuse bundle folders; without
+one, every point writes its bundle into a fresh folder and removes it (``materialized``)."""
+
+
+def reuse_worker_folders() -> None:
+    """From now on points of this process reuse one folder per bundle (``worker_folder``), until as many
+    ``release_worker_folders`` calls have come."""
+    _REUSING[os.getpid()] = _REUSING.get(os.getpid(), 0) + 1
+
+
+def _write_new(path: Path, data: bytes) -> None:
+    fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_NOFOLLOW", 0), 0o600)
+    with os.fdopen(fd, "wb") as f:
+        f.write(data)
+
+
+def _still_ours(entry: _WorkerFolder) -> bool:
+    """The folder is still the directory this process made (same inode, a directory, not a link, 0700)."""
+    try:
+        st = os.lstat(entry.folder)
+    except OSError:
+        return False
+    return (st.st_dev, st.st_ino) == entry.stat and stat.S_ISDIR(st.st_mode) and stat.S_IMODE(st.st_mode) == 0o700
+
+
+def worker_folder(bundle: Bundle) -> _WorkerFolder:
+    """The bundle's files in a private folder of this process, written (and extracted) once per process and
+    bundle, not once per point: ``mkdtemp`` (0700, a name nobody can plant beforehand) made by this process,
+    every file written with O_EXCL|O_NOFOLLOW and read back against its full SHA-256; each FMU is also
+    extracted once beside it (``fmus/``; ``files/`` keeps the archives). Reused only by this process (the
+    key holds its pid) and only while the folder is the directory it made; removed by
+    ``release_worker_folders`` (the engine's close, and at exit). Nothing found on disk is trusted: a folder
+    that is not the one made here is dropped and made again."""
+    key = (os.getpid(), threading.get_ident(), bundle.digest)
+    entry = _WORKER_FOLDERS.get(key)
+    if entry is not None and _still_ours(entry):
+        return entry
+    if entry is not None:
+        _drop(key)
+    bundle.verify()
+    folder = Path(tempfile.mkdtemp(prefix="mrcosim-worker-"))
+    st = os.lstat(folder)
+    entry = _WorkerFolder(folder, (st.st_dev, st.st_ino))
+    try:
+        from ..archive import extract
+        files, fmus = folder / "files", folder / "fmus"
+        files.mkdir(mode=0o700)
+        fmus.mkdir(mode=0o700)
+        digests = bundle.file_digests()
+        for name, data in bundle.files:
+            _write_new(files / name, data)
+            if hashlib.sha256((files / name).read_bytes()).hexdigest() != digests[name]:
+                raise BundleError(f"bundle {bundle.digest[:12]}: {name} read back differs from what was written")
+            if name.endswith(".fmu"):
+                extract(files / name, fmus / name)   # entries checked first (mrcosim.archive)
+            else:
+                _write_new(fmus / name, data)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    if not _WORKER_FOLDERS:
+        atexit.register(release_worker_folders, True)
+    _WORKER_FOLDERS[key] = entry
+    return entry
+
+
+def _drop(key) -> None:
+    entry = _WORKER_FOLDERS.pop(key, None)
+    if entry is not None and _still_ours(entry):   # never remove what is not the folder made here
+        shutil.rmtree(entry.folder, ignore_errors=True)
+
+
+def release_worker_folders(final: bool = False) -> int:
+    """One ``reuse_worker_folders`` less; when none is left (or ``final``: at exit), remove every bundle folder
+    this process made (``worker_folder``). The number removed."""
+    pid = os.getpid()
+    left = 0 if final else max(_REUSING.get(pid, 0) - 1, 0)
+    if left:
+        _REUSING[pid] = left
+        return 0
+    _REUSING.pop(pid, None)
+    mine = [key for key in _WORKER_FOLDERS if key[0] == pid]
+    for key in mine:
+        _drop(key)
+    return len(mine)
+
+
+def _extracted_fits(task: "PointTask", folder: Path) -> bool:
+    """The extracted FMUs serve the point when the master engine runs it and no two components share an FMU
+    file (each instance then loads its own library, as when every instance is extracted on its own); otherwise
+    the archives are used and each instance extracted as ``run`` always does."""
+    if getattr(task.scenario.experiment, "engine", "master") != "master":
+        return False
+    from ..master.ssp import SystemStructureError, read_ssd
+    try:
+        names = [c.fmu_name for c in read_ssd(folder / "files" / task.system_file).components]
+    except (SystemStructureError, OSError):
+        return False   # the run itself then reports the system's problem
+    return len(names) == len(set(names))
+
+
 @dataclass(frozen=True)
 class PointTask:
     """A resolved point: the scenario reduced to one case and one seed, and what to return."""
@@ -125,8 +243,15 @@ def run_point(task: PointTask, bundle: Bundle) -> dict:
     out = {"key": task.key, "bundle": bundle.digest, "kpis": {}, "status": STATUS_FAILED, "error": "",
            "wall_time": 0.0, "worker": f"{socket.gethostname()}:{os.getpid()}"}   # where it ran: not a result
     try:
-        with materialized(bundle) as folder:
-            result = run(dataclasses.replace(task.scenario, system_path=folder / task.system_file), fmu_dir=folder)
+        if _REUSING.get(os.getpid()):
+            prepared = worker_folder(bundle)
+            folder = prepared.folder / ("fmus" if _extracted_fits(task, prepared.folder) else "files")
+            result = run(dataclasses.replace(task.scenario, system_path=folder / task.system_file), fmu_dir=folder,
+                         checked=prepared.checked)
+        else:
+            with materialized(bundle) as folder:
+                result = run(dataclasses.replace(task.scenario, system_path=folder / task.system_file),
+                             fmu_dir=folder)
     except (ConfigurationError, ScenarioError, BundleError) as exc:
         out["error"] = _one_line(exc)
     except Exception as exc:   # noqa: BLE001 - a bug or an unforeseen input: the point's failure, one line
