@@ -96,7 +96,7 @@ class _WorkerFolder:
     """What one process prepared for one bundle: its private folder (and the identity it had when made) and
     the (component, FMU, values, times) whose range check passed there."""
     folder: Path
-    stat: tuple[int, int]
+    fd: int   # the folder held open: its inode cannot be freed and given to a folder planted at its path
     checked: set = dataclasses.field(default_factory=set)
 
 
@@ -124,10 +124,10 @@ def _write_new(path: Path, data: bytes) -> None:
 def _still_ours(entry: _WorkerFolder) -> bool:
     """The folder is still the directory this process made (same inode, a directory, not a link, 0700)."""
     try:
-        st = os.lstat(entry.folder)
+        st, held = os.lstat(entry.folder), os.fstat(entry.fd)
     except OSError:
         return False
-    return (st.st_dev, st.st_ino) == entry.stat and stat.S_ISDIR(st.st_mode) and stat.S_IMODE(st.st_mode) == 0o700
+    return (st.st_dev, st.st_ino) == (held.st_dev, held.st_ino) and stat.S_ISDIR(st.st_mode) and stat.S_IMODE(st.st_mode) == 0o700
 
 
 def worker_folder(bundle: Bundle) -> _WorkerFolder:
@@ -146,9 +146,9 @@ def worker_folder(bundle: Bundle) -> _WorkerFolder:
         _drop(key)
     bundle.verify()
     folder = Path(tempfile.mkdtemp(prefix="mrcosim-worker-"))
-    st = os.lstat(folder)
-    entry = _WorkerFolder(folder, (st.st_dev, st.st_ino))
+    entry = None
     try:
+        entry = _WorkerFolder(folder, os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)))
         from ..archive import extract
         files, fmus = folder / "files", folder / "fmus"
         files.mkdir(mode=0o700)
@@ -164,6 +164,8 @@ def worker_folder(bundle: Bundle) -> _WorkerFolder:
                 _write_new(fmus / name, data)
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
+        if entry is not None:
+            os.close(entry.fd)
         raise
     if not _WORKER_FOLDERS:
         atexit.register(release_worker_folders, True)
@@ -173,8 +175,11 @@ def worker_folder(bundle: Bundle) -> _WorkerFolder:
 
 def _drop(key) -> None:
     entry = _WORKER_FOLDERS.pop(key, None)
-    if entry is not None and _still_ours(entry):   # never remove what is not the folder made here
+    if entry is None:
+        return
+    if _still_ours(entry):   # never remove what is not the folder made here
         shutil.rmtree(entry.folder, ignore_errors=True)
+    os.close(entry.fd)
 
 
 def release_worker_folders(final: bool = False) -> int:
