@@ -266,3 +266,18 @@ def test_a_point_that_raises_on_a_worker_is_failed_once_not_retried(engine, poin
     (result,) = got
     assert result["status"] == "failed" and "a deterministic failure" in result["error"]
     assert calls.read_text() == "x"   # run once: main retried it 3 times, then called it lost
+
+
+def test_a_cluster_worker_writes_a_bundle_once_for_all_its_points(engine, point, good):
+    """Issue 17 item 3: the worker's folder is its own (BundleFolders plugin, test_sweep_reuse.py), made once."""
+    task, bundle = point
+    got = []
+    engine.map([task, task], bundle, lambda t, r: got.append(r))
+    assert [r["status"] for r in got] == ["ok", "ok"] and all(r["kpis"] == good["kpis"] for r in got)
+
+    def folders(digest):
+        import os
+        from mrcosim.sweep import point
+        return [str(e.folder) for k, e in point._WORKER_FOLDERS.items() if k[0] == os.getpid() and k[2] == digest]
+    (made,), = engine.client.run(folders, bundle.digest).values()
+    assert os.path.isdir(made) and oct(os.stat(made).st_mode & 0o777) == "0o700"

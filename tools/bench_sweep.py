@@ -150,7 +150,7 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
         sweeps.append(time.perf_counter() - t)
     by_key = {task.key: i for i, task in enumerate(tasks)}
     rows = sorted((r for r in outcome.rows if r["key"] in by_key), key=lambda r: by_key[r["key"]])
-    sweep_kpis = [r["kpis"] for r in rows]
+    sweep_kpis = [{name: r[name] for name in yard[0]} for r in rows]
     with Engine(workers=1) as engine:
         serial_s, serial = timed_map(engine, tasks, bundle)
     with Engine(workers=2) as engine:
