@@ -2,11 +2,15 @@
 
 ``run_point(task, bundle)`` is what every engine runs, in this process, in a
 LocalCluster worker or on a remote ``dask worker``: it depends on nothing but
-its arguments (no global state, no shared filesystem). The ``Bundle`` carries
-the bytes of the FMUs and of the system structure; each point checks them
-against the bundle's digest and writes them into a fresh private folder that
-goes when the point ends (``materialized``): no cache another local user could
-plant a same-size FMU in, nothing left in the temp dir. The ``PointTask``
+its arguments (no shared filesystem). The ``Bundle`` carries the bytes of the
+FMUs and of the system structure, checked against the bundle's digest. Called
+on its own, a point writes them into a fresh private folder that goes when the
+point ends (``materialized``); inside an engine (``reuse_worker_folders``: the
+in-process engine, the ``cluster.BundleFolders`` plugin on workers) each worker
+process writes and extracts them once into a private folder of its own that
+only it reuses and that goes with the engine (``worker_folder``). Either way
+there is no cache another local user could plant a same-size FMU in, and
+nothing is left in the temp dir. The ``PointTask``
 carries the scenario of the point already resolved on the client (parameter
 sets expanded into values, one case, at most one road seed), so the worker
 never reads a scenario file or ``models/``.
