@@ -138,16 +138,25 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
     sweep = make_sweep(tmp, k, stop_time, warm=0)
     bundle, system_file = bundle_for(sweep.scenario)
     tasks = [t for _, t in make_tasks(sweep, bundle, system_file, False)]
-    sweeps, pools = [], []
+    import resource
+
+    def cpu() -> float:   # this process and its finished children (the pool's, the cluster's workers)
+        return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                     resource.getrusage(resource.RUSAGE_CHILDREN)))
+    sweeps, pools, sweep_cpu, pool_cpu = [], [], [], []
     for i in range(repeats):
+        c = cpu()
         t = time.perf_counter()
         ctx = multiprocessing.get_context("spawn")   # what a script gets on macOS and Windows, and the cluster does
         with ctx.Pool(2) as pool:
             yard = pool.map(_yardstick_point, [task.scenario for task in tasks], chunksize=1)
         pools.append(time.perf_counter() - t)
+        pool_cpu.append(cpu() - c)
+        c = cpu()
         t = time.perf_counter()
         outcome = run_sweep(sweep, tmp / f"out{i}", workers=2, progress=False, plots=False)
         sweeps.append(time.perf_counter() - t)
+        sweep_cpu.append(cpu() - c)
     by_key = {task.key: i for i, task in enumerate(tasks)}
     rows = sorted((r for r in outcome.rows if r["key"] in by_key), key=lambda r: by_key[r["key"]])
     sweep_kpis = [{name: r[name] for name in yard[0]} for r in rows]
@@ -157,6 +166,7 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
         timed_map(engine, tasks[:2], bundle)   # warm: bundle folder made, FMU code imported on both
         par_s, par = timed_map(engine, tasks, bundle)
     return {"points": k, "stop_time": stop_time, "pool_s": pools, "sweep_s": sweeps,
+            "pool_cpu_s": pool_cpu, "sweep_cpu_s": sweep_cpu,
             "ratio_points_per_hour": [p / s for p, s in zip(pools, sweeps)],
             "kpis_identical": sweep_kpis == yard and len(rows) == k,
             "serial_s": serial_s, "warm_2_workers_s": par_s, "efficiency": serial_s / (2 * par_s),
@@ -229,6 +239,8 @@ def main(argv=None) -> int:
         for p, s_, r in zip(y["pool_s"], y["sweep_s"], y["ratio_points_per_hour"]):
             print(f"  Pool(2) over run(): {p:.2f} s; sweep on 2 workers: {s_:.2f} s; "
                   f"points per hour sweep / Pool(2): {r:.3f}")
+        print(f"  CPU (this process and its children), Pool(2): {', '.join(f'{c:.1f}' for c in y['pool_cpu_s'])} s; "
+              f"sweep: {', '.join(f'{c:.1f}' for c in y['sweep_cpu_s'])} s")
         print(f"  KPIs of the sweep identical to the Pool(2)'s run(): {y['kpis_identical']}")
         print(f"  engine, warm: in process {y['serial_s']:.2f} s, 2 workers {y['warm_2_workers_s']:.2f} s, "
               f"parallel efficiency {y['efficiency']:.3f}; KPIs identical: {y['engine_kpis_identical']}")

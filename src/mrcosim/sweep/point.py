@@ -136,7 +136,8 @@ def _still_ours(entry: _WorkerFolder) -> bool:
 
 def worker_folder(bundle: Bundle) -> _WorkerFolder:
     """The bundle's files in a private folder of this process, written (and extracted) once per process and
-    bundle, not once per point: ``mkdtemp`` (0700, a name nobody can plant beforehand) made by this process,
+    bundle, not once per point: ``mkdtemp`` (0700, a name nobody can plant beforehand; ``archive.scratch_dir``)
+    made by this process,
     every file written with O_EXCL|O_NOFOLLOW and read back against its full SHA-256; each FMU is also
     extracted once beside it (``fmus/``; ``files/`` keeps the archives). Reused only by this process (the
     key holds its pid) and only while the folder is the directory it made; removed by
@@ -149,7 +150,8 @@ def worker_folder(bundle: Bundle) -> _WorkerFolder:
     if entry is not None:
         _drop(key)
     bundle.verify()
-    folder = Path(tempfile.mkdtemp(prefix="mrcosim-worker-"))
+    from ..archive import scratch_dir
+    folder = scratch_dir("mrcosim-worker-")   # mkdtemp naming its owner: a kill -9'd worker's goes at a later start
     entry = None
     try:
         entry = _WorkerFolder(folder, os.open(folder, os.O_RDONLY | getattr(os, "O_DIRECTORY", 0)))
