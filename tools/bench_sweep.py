@@ -29,6 +29,13 @@ evaluations, 10 s of road seed 1) with ``mrcosim tune``'s engine on 2
 workers and with the hand-written pure-Python loop (tools/pure_loop.py, which
 tools/tune_controllers.py evaluated with before it went through the product) in
 this process.
+``--yardstick`` (issue 17 item 3): only ``bench_yardstick``, the sweep on 2
+workers against a ``multiprocessing.Pool(2)`` mapping ``mrcosim.master.run.run``
+over the same points, back to back, with the ratio of points per hour, the CPU
+of both process trees and whether the KPIs are bit-identical:
+
+    .venv/bin/python tools/bench_sweep.py --yardstick --points 16 --stop-time 10 --repeats 3
+
 Nothing is asserted; figures are printed (and written with --json).
 """
 from __future__ import annotations
