@@ -94,7 +94,9 @@ def test_third_party_fmus_run_on_the_compiled_engine(coupling):
     for engine in ("compiled", "master"):
         cosim = CoSimulation(system, {"Ball": folder / "BouncingBall.fmu", "Through": folder / "Feedthrough.fmu"},
                              {}, 0.01, coupling=coupling, stop_time=3.0)
-        cosim.engine = engine
+        if engine == "compiled":
+            from mrcosim.master.cengine import run_compiled
+            cosim.compiled = run_compiled
         recorder = Recorder([("Ball", "h"), ("Ball", "v"), ("Through", "Float64_continuous_output")], 1)
         run_loop(cosim, recorder, 300)
         results.append(recorder.columns())

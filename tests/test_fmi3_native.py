@@ -28,6 +28,8 @@ from fmpy.validation import validate_fmu
 from fmu_harness import SPECS, Instance, Instance3, cases, random_inputs, resolve, run_sequence
 from mrcosim import build, build_fmi3, crosscheck
 from mrcosim.build_fmi3 import build_versions
+from mrcosim.master.cosim import selector_choices
+from mrcosim.spec import selector_code
 from mrcosim.native.toolchain import binary_info
 from test_native_fmus import _crosscheck_run, road_csv  # noqa: F401 (road_csv: a fixture used here)
 
@@ -332,7 +334,10 @@ def test_fmi3_layer_under_sanitizers(sanitized_hosts, unzipped, road_csv, name, 
     by_name = {v.name: v for v in md.modelVariables}
     kind = {"Float64": "r", "Int32": "i", "String": "s"}
     args = [md.guid]
-    args += [f"p:{by_name[k].valueReference}:{kind[by_name[k].type]}:{v}" for k, v in resolve(params, road_csv).items()]
+    choices = selector_choices(md)   # a selector travels as its Int32 code
+    values = {k: selector_code(k, choices[k], v) if k in choices and isinstance(v, str) else v
+              for k, v in resolve(params, road_csv).items()}
+    args += [f"p:{by_name[k].valueReference}:{kind[by_name[k].type]}:{v}" for k, v in values.items()]
     args += [f"i:{by_name[k].valueReference}:{v!r}" for k, v in NOMINAL_INPUTS.get(name, {}).items()]
     args += [f"o:{v.valueReference}" for v in md.modelVariables if v.causality == "output"]
     done = subprocess.run([str(sanitized_hosts(name)), *args], capture_output=True, text=True, timeout=120,

@@ -4,9 +4,8 @@ toolbox's container in fmusim, libcosim (``mrcosim.exchange.hosts`` runs them).
 Every case of scenarios/paper-table4.toml and scenarios/controllers.toml exported with the native FMUs;
 each host reads back the selections of the case (the selectors travel as Integer codes,
 mrcosim.spec.SELECTOR_TYPE). KPIs are held to 1 % of our master's on the same archive (``jacobi``, the
-scenarios' coupling): until the algebraic loop Vehicle -> Damper -> Controller is gone (branch
-hosts-loop) OMSimulator and ecos are expected to miss that (xfail, not strict; the figures measured
-are in docs/exchange.md). libcosim's master is our ``jacobi-transfer``: equal on every sample.
+scenarios' coupling); the Controller's current has no direct feedthrough, so no host has a loop to
+solve. libcosim's master is our ``jacobi-transfer``: equal on every sample.
 fmu-manipulation-toolbox 2.0 applies no ParameterBinding (its SSP reader takes Components and
 Connections only): xfail strict, so the day it does, the test says so.
 
@@ -105,18 +104,21 @@ def _kpi_check(archive, host, scenario, case, stop):
     assert all(abs(v) <= 0.01 for v in off.values()), off
 
 
-@pytest.mark.xfail(reason="the algebraic loop (branch hosts-loop): measured up to 5.7 % off (OMSimulator) and "
-                          "1.04 % (ecos) on paper-table4/fuzzy, docs/exchange.md", strict=False)
 @pytest.mark.parametrize("host", HOSTS)
 def test_host_kpis_within_one_percent_of_ours(archive, host):
+    """With the loop gone (the Controller's current has no direct feedthrough) each host's own master lands
+    within 1 % of ours; before, OMSimulator was up to 5.7 % and ecos 1.04 % off on this case."""
     _need(host)
     _kpi_check(archive, host, "paper-table4", "fuzzy", STOP)
 
 
+TOOLBOX_APPLIES_NO_BINDING = pytest.mark.xfail(reason="fmu-manipulation-toolbox 2.0 applies no SSP "
+                                                      "ParameterBinding: its container runs the FMUs' defaults",
+                                               strict=False)
+
+
 @pytest.mark.slow
-@pytest.mark.xfail(reason="the algebraic loop (branch hosts-loop); the toolbox applies no binding: "
-                          "docs/exchange.md", strict=False)
-@pytest.mark.parametrize("host", HOSTS + ("toolbox",))
+@pytest.mark.parametrize("host", HOSTS + (pytest.param("toolbox", marks=TOOLBOX_APPLIES_NO_BINDING),))
 @pytest.mark.parametrize("scenario,case", CASES)
 def test_host_kpis_within_one_percent_of_ours_over_10_s(archive, host, scenario, case):
     _need(host)

@@ -161,10 +161,10 @@ def test_the_default_road_over_a_long_run_is_within_the_grid_bound():
 
 # ------------------------------------------------------------------ bounded CSV reads
 
-def test_a_road_csv_that_is_an_endless_device_is_refused_after_the_bound():
-    # /dev/zero grew the process to 23.7 GB: now at most CSV_MAX_BYTES + 1 bytes are read
-    with pytest.raises(ValueError, match=f"csv.file '/dev/zero': cannot read: larger than CSV_MAX_BYTES = "
-                                         f"{limits.CSV_MAX_BYTES} bytes"):
+def test_a_road_csv_that_is_an_endless_device_is_refused_before_anything_is_read():
+    # /dev/zero grew the process to 23.7 GB; then at most CSV_MAX_BYTES + 1 bytes were read (the bound: the
+    # sparse-file test below); now only a regular file is read at all (issue 16 item 6)
+    with pytest.raises(ValueError, match="csv.file '/dev/zero': cannot read: not a regular file"):
         CsvRoad.from_file("/dev/zero")
 
 

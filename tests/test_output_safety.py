@@ -408,14 +408,18 @@ def test_range_checks_leave_no_extracted_fmu_folders(fmu_dir, tmp_path, monkeypa
     assert all(s.fmu is None for *_, cosim, _ in plans for s in cosim.slaves.values())
 
 
-def test_the_written_csv_is_the_same_text_as_repr_of_each_value(tmp_path):
+def test_the_written_csv_reads_back_every_value_bit_for_bit(tmp_path):
+    # the writer is Arrow's (shortest round-trip digits, its own notation: "0" where repr wrote "0.0");
+    # what must hold is the exact value (tests/test_results_csv.py has the property test)
     rng = np.random.default_rng(3)
     columns = {"time": np.arange(5) * 1e-3, "A.x": rng.standard_normal(5) * 1e-7,
                "A.y": np.array([0.0, -0.0, 1e16, 123456789.125, 5e-324])}
     results.write_csv(tmp_path / "r.csv", columns)
     lines = (tmp_path / "r.csv").read_text().splitlines()
     assert lines[0] == '"time","A.x","A.y"'
-    assert lines[1:] == [",".join(repr(float(columns[n][i])) for n in columns) for i in range(5)]
+    back = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    for j, name in enumerate(columns):
+        assert back[:, j].tobytes() == np.asarray(columns[name], dtype=float).tobytes(), name
 
 
 def test_without_an_atomic_exchange_two_renames_replace_the_folder(earlier, fmu_dir, monkeypatch):

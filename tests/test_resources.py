@@ -77,6 +77,7 @@ def _cycle(md, folder, name):
     fmu.freeInstance()
 
 
+@pytest.mark.alone   # the Python heap of the whole process is measured: other tests' objects count too
 @pytest.mark.parametrize("name", ["Vehicle", "Road"])
 def test_instantiate_free_cycles_leave_no_slave_class_behind(fmu_dir, tmp_path, name):
     """Measured through fmpy, 200 cycles of the Vehicle: before, 7.7 KB and one slave class per cycle;

@@ -830,25 +830,31 @@ def binary_problems(fmu: Path, md) -> list[str]:
     return problems
 
 
-def own_reference(fmu: Path) -> tuple[str, bytes] | None:
+def own_reference(fmu: Path) -> tuple[str, bytes, bytes | None] | None:
     """The FMU's own reference result (``extra/org.fmi-standard.fmi-ls-ref/``, its manifest's
-    Related role="result" CSV): (entry name, CSV bytes), or None."""
+    Related role="result" CSV): (entry name, CSV bytes, the role="input" CSV's bytes or None), or None."""
     from lxml import etree
     with zipfile.ZipFile(fmu) as zf:
         names = set(zf.namelist())
         if LS_REF + "fmi-ls-manifest.xml" not in names:
             return None
         doc = etree.fromstring(zf.read(LS_REF + "fmi-ls-manifest.xml"))
+        found = {}
         for item in doc.iter("{*}Related", "Related"):
             source = LS_REF + (item.get("source") or "")
-            if item.get("role") == "result" and source in names and source.endswith(".csv"):
-                return source, zf.read(source)
-    return None
+            if item.get("role") in ("result", "input") and source in names and source.endswith(".csv"):
+                found.setdefault(item.get("role"), source)
+        if "result" not in found:
+            return None
+        inputs = zf.read(found["input"]) if "input" in found else None
+        return found["result"], zf.read(found["result"]), inputs
 
 
-def reproduce_own(fmu: Path, md, kind: str, csv: bytes, workdir: Path) -> tuple[float, list[str]]:
+def reproduce_own(fmu: Path, md, kind: str, csv: bytes, workdir: Path,
+                  inputs: bytes | None = None) -> tuple[float, list[str]]:
     """fmpy simulates ``fmu`` through interface ``kind`` ("cs" or "me") over the reference's time grid
-    (its start, stop and first interval; inputs at their start values, as the reference's tool ran it) and
+    (its start, stop and first interval; the reference's input CSV where it ships one, else inputs at their
+    start values, as the reference's tool ran it) and
     the scalar numeric outputs the reference holds (Boolean, String, Binary and array columns are not
     compared) pass fmpy's cross-check band test: (largest scaled error, problems); (None, []) where the
     reference holds no such output."""
@@ -871,9 +877,15 @@ def reproduce_own(fmu: Path, md, kind: str, csv: bytes, workdir: Path) -> tuple[
     reference = np.rec.fromarrays([np.array([float(r[j]) for r in rows]) for j in columns.values()],
                                   names=["time"] + names)
     t = reference["time"]
+    signals = None
+    if inputs is not None:
+        from fmpy.util import read_csv
+        path = Path(workdir) / f"{md.modelName}_in.csv"
+        path.write_bytes(inputs)
+        signals = read_csv(str(path))
     result = simulate_fmu(str(fmu), fmi_type="CoSimulation" if kind == "cs" else "ModelExchange",
                           start_time=float(t[0]), stop_time=float(t[-1]), output_interval=float(t[1] - t[0]),
-                          output=names)
+                          output=names, input=signals)
     if result.shape != reference.shape:   # fmpy adds event points (ME): compare on the reference's grid
         result = np.rec.fromarrays([t] + [np.interp(t, result["time"], result[n]) for n in names],
                                    names=["time"] + names)
@@ -976,7 +988,7 @@ def check_fmu(fmu: Path, *, fmus_dir: Path, tree: Path, host: Path | None, workd
         elif not binary_ok:
             add(Check(name, False, "not run: no binary to simulate (binaries)"))
         elif own is not None:
-            worst, problems = reproduce_own(fmu, md, kind, own[1], workdir)
+            worst, problems = reproduce_own(fmu, md, kind, own[1], workdir, own[2])
             if worst is None:
                 add(_skip(name, f"no reference: {own[0]} holds no scalar numeric output"))
                 return

@@ -1283,10 +1283,9 @@ class Recorder:
 
 def run_loop(cosim: CoSimulation, recorder: Recorder, n_steps: int, progress=None) -> None:
     """Initialize, step n_steps macro steps while recording, terminate (always)."""
-    if getattr(cosim, "engine", None) == "compiled":   # the same plan in C (master/cengine.py)
-        from .cengine import run_compiled
-        if run_compiled(cosim, recorder, n_steps, progress):
-            return
+    compiled = getattr(cosim, "compiled", None)   # the same plan in C, handed in from above (master/cengine.py)
+    if compiled is not None and compiled(cosim, recorder, n_steps, progress):
+        return
     recorder.bind(cosim)
     cosim.initialize()
     try:

@@ -247,7 +247,8 @@ def prepare(scenario: Scenario, fmu_dir=None):
                                  step_multiples=exp.step_multiples, stop_time=exp.stop_time)
             cosim.parameters = resolve_parameters(cosim, params, case.name)
             if exp.engine == "compiled":   # run_loop executes the plan in C (master/cengine.py)
-                cosim.engine = "compiled"
+                from .cengine import run_compiled
+                cosim.compiled = run_compiled
             if exp.engine == "container":   # the same run inside fmpy's container FMU (master/engines.py)
                 try:
                     cosim = ContainerRun(cosim, record)
