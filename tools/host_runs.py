@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -37,6 +38,13 @@ def main(argv=None) -> int:
     if not all((fmus / f"{n}.fmu").is_file() for n in ("Road", "Vehicle", "Damper", "Controller")):
         build_all(fmus, kind="native")
     out = Path(tempfile.mkdtemp(prefix="host-runs-"))
+    try:
+        return _runs(args, fmus, out)
+    finally:   # the archives written for the hosts are scratch
+        shutil.rmtree(out, ignore_errors=True)
+
+
+def _runs(args, fmus: Path, out: Path) -> int:
     for scenario in ("paper-table4", "controllers"):
         path = REPO / "scenarios" / f"{scenario}.toml"
         for case in load_scenario(path).cases:
