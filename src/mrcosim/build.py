@@ -644,8 +644,6 @@ def _write_archive(files: dict[str, bytes], target: Path, keys: dict[str, str] |
 
 
 NATIVE_PLATFORMS = ("linux64", "win64", "darwin64")
-FMI3_TUPLES = {"linux64": ("x86_64-linux",), "win64": ("x86_64-windows",),
-               "darwin64": ("x86_64-darwin", "aarch64-darwin")}
 
 
 def this_platform() -> str:

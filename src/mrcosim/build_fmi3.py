@@ -36,6 +36,8 @@ FMI3_HEADERS = ("fmi3Functions.h", "fmi3FunctionTypes.h", "fmi3PlatformTypes.h")
 # FMI 3.0 platform tuple -> mrcosim.native.toolchain platform
 FMI3_PLATFORMS = {"x86_64-linux": "linux64", "x86_64-windows": "win64", "x86_64-darwin": "x86_64-darwin",
                   "aarch64-darwin": "aarch64-darwin"}
+# the FMI 2.0 platform names `mrcosim build --platform` takes, and the FMI 3.0 tuples each stands for
+FMI2_NAMES = {"linux64": ("x86_64-linux",), "win64": ("x86_64-windows",), "darwin64": ("x86_64-darwin", "aarch64-darwin")}
 SUFFIX = {"x86_64-linux": ".so", "x86_64-windows": ".dll", "x86_64-darwin": ".dylib", "aarch64-darwin": ".dylib"}
 NOT_COMPILED = ("fmi2_cs.c",)   # included by fmi3_cs.c
 
@@ -184,6 +186,6 @@ def build_versions(out_dir: Path | None = None, names: list[str] | None = None, 
         raise build.BuildError(f"FMI 3.0 is built for the native kind only (the {kind} flavour's runtime, "
                                f"pythonfmu, is FMI 2.0)")
     out = Path(out_dir) if out_dir is not None else build.fmi_dir(kind, fmi)
-    tuples = tuple(dict.fromkeys(t for p in platforms for t in build.FMI3_TUPLES.get(p, (p,)))) if platforms \
+    tuples = tuple(dict.fromkeys(t for p in platforms for t in FMI2_NAMES.get(p, (p,)))) if platforms \
         else tuple(FMI3_PLATFORMS)
     return [build_native_fmu(specs[n], out, tuples) for n in (names or specs)]

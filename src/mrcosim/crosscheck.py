@@ -379,11 +379,12 @@ def _user_error(message: str) -> int:
 
 
 def cmd_crosscheck(args) -> int:
-    from .build import DEFAULT_KIND, FMUS_DIR, all_specs, build_all
+    from .build import DEFAULT_KIND, FMUS_DIR, BuildError, build_all, check_names
     names = args.names or None
-    unknown = sorted(set(names or []) - set(all_specs()))
-    if unknown:
-        return _user_error(f"unknown FMU(s) {unknown}; known: {sorted(all_specs())}")
+    try:
+        check_names(names)
+    except BuildError as exc:
+        return _user_error(str(exc))
     with tempfile.TemporaryDirectory(prefix="mrcosim-crosscheck-") as tmp:
         if args.fmu_dir:
             fmu_dir = Path(args.fmu_dir)
