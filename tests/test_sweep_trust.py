@@ -202,6 +202,7 @@ def test_local_cluster_speaks_tls_and_a_client_without_its_credentials_cannot_co
         Client(address, timeout=3)
 
 
+@pytest.mark.alone   # every listening port of this process tree counts: another test's server would too
 def test_local_cluster_has_no_http_server_without_dashboard(engine):
     """Every port the cluster listens on is one of its TLS comm addresses: no dashboard, no HTTP."""
     import psutil
