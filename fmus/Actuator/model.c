@@ -3,9 +3,15 @@
  *
  * State: the time t the outputs are for (the Python slave's self.t). The current levels are parsed
  * parameters, rebuilt by model_setup, not state.
+ *
+ * Model Exchange: a function of time without continuous states; t follows the host's time
+ * (fmi2SetTime), and a time event marks each change of current level, at k*level_duration (the
+ * level index is int(t/level_duration + 1e-9), so the level changes 1e-9 level durations before the
+ * event: the host integrates that sliver with the new level).
  */
 #include "model.h"
 
+#include <math.h>
 #include <string.h>
 
 #include "actuator.h"
@@ -72,4 +78,36 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
     if (size != sizeof m->t) return mc_fail(inst, "FMU state of %zu bytes, expected %zu", size, sizeof m->t);
     memcpy(&m->t, buffer, sizeof m->t);
     return MC_OK;
+}
+
+void model_get_states(const mc_instance *inst, double *x) {
+    (void)inst, (void)x;
+}
+
+void model_set_states(mc_instance *inst, const double *x) {
+    (void)inst, (void)x;
+}
+
+int model_derivatives(mc_instance *inst, double *dx) {
+    (void)inst, (void)dx;
+    return MC_OK;
+}
+
+int model_set_time(mc_instance *inst) {
+    actuator_model *m = inst->model;
+    m->t = mc_time(inst);
+    return MC_OK;
+}
+
+int model_event_update(mc_instance *inst) {
+    (void)inst;   /* the level is a function of time */
+    return MC_OK;
+}
+
+int model_next_time_event(const mc_instance *inst, double *t_next) {
+    const actuator_model *m = inst->model;
+    double k = floor(m->t / m->machine.level_duration + 1e-9) + 1.0;
+    if (!(k < (double)m->machine.n_levels)) return 0;   /* the last level holds for ever (or t is not finite) */
+    *t_next = k * m->machine.level_duration;
+    return 1;
 }

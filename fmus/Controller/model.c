@@ -7,19 +7,36 @@
  * inverts the default 'tanh' damper (control.py SkyhookContinuous._setup reads
  * damper.default_parameters("tanh")); a native FMU has no models/ folder, so those values are compiled in
  * from damper_defaults.h, generated from the same parameter set.
+ *
+ * Model Exchange: the same law, sampled at time events t0 + k*sample_period (t0 the start time): at
+ * sample k the output takes the current sampled at k - 1 and the law samples the inputs again, so
+ * the output lags one sample as in co-simulation with doStep = sample_period (which ignores
+ * sample_period). Discrete state: the held current, the pending one and the samples taken. The
+ * sample period is checked in either interface (one refusal whichever the host uses).
  */
 #include "model.h"
 
+#include <math.h>
 #include <string.h>
 
 #include "control.h"
 #include "damper_defaults.h"
+#include "pyrepr.h"
 
 static const damper_tanh_params INVERSE_TANH = DAMPER_TANH_DEFAULT_PARAMS;
 
+/* The evolving state (the FMU state's bytes). Co-simulation changes only held. */
+typedef struct {
+    double held;      /* A: the output, computed by the last step (before it: the law at rest) */
+    double pending;   /* A, ME: the law at the last sample, the output from the next sample on */
+    double t0;        /* s, ME: the start time, sample 0 */
+    double samples;   /* ME: samples taken (an integer) */
+} controller_state;
+
 typedef struct {
     control_model law;
-    double held;   /* A: the output, computed by the last step (before it: the law at rest) */
+    double sample_period;   /* s, ME only */
+    controller_state s;
 } controller_model;
 
 static int sample(mc_instance *inst, const control_model *law, const control_inputs *u, double *current) {
@@ -58,13 +75,23 @@ int model_setup(mc_instance *inst) {
     p.inverse.tanh = INVERSE_TANH;
     p.inverse.lag_time_constant = DAMPER_TANH_DEFAULT_LAG_TIME_CONSTANT;
     if (control_init(&m->law, &p, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
+    m->sample_period = mc_real(inst, VR_sample_period);
+    if (!(m->sample_period > 0.0 && isfinite(m->sample_period))) {
+        char text[PYREPR_DOUBLE_SIZE];
+        return mc_fail(inst, "controller parameter 'sample_period' must be a positive finite number of s, got %s",
+                       pyrepr_double(m->sample_period, text));
+    }
     memset(&rest, 0, sizeof rest);
-    return sample(inst, &m->law, &rest, &m->held);
+    if (sample(inst, &m->law, &rest, &m->s.held) != MC_OK) return MC_ERROR;
+    m->s.pending = m->s.held;
+    m->s.t0 = mc_time(inst);
+    m->s.samples = 0.0;
+    return MC_OK;
 }
 
 int model_outputs(mc_instance *inst) {
     const controller_model *m = inst->model;
-    mc_set_real(inst, VR_current, m->held);
+    mc_set_real(inst, VR_current, m->s.held);
     return MC_OK;
 }
 
@@ -79,7 +106,7 @@ int model_step(mc_instance *inst, double t, double h) {
     u.suspension_deflection = mc_real(inst, VR_suspension_deflection);
     u.suspension_velocity = mc_real(inst, VR_suspension_velocity);
     if (sample(inst, &m->law, &u, &current) != MC_OK) return MC_ERROR;
-    m->held = current;   /* a refused step keeps the state */
+    m->s.held = current;   /* a refused step keeps the state */
     return MC_OK;
 }
 
@@ -90,21 +117,80 @@ void model_free(mc_instance *inst) {
 
 size_t model_state_size(const mc_instance *inst) {
     const controller_model *m = inst->model;
-    return sizeof m->held;
+    return sizeof m->s;
 }
 
 void model_state_save(const mc_instance *inst, void *buffer) {
     const controller_model *m = inst->model;
-    memcpy(buffer, &m->held, sizeof m->held);
+    memcpy(buffer, &m->s, sizeof m->s);
 }
 
 int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
     controller_model *m = inst->model;
-    double held;
-    if (size != sizeof held) return mc_fail(inst, "FMU state of %zu bytes, expected %zu", size, sizeof held);
-    memcpy(&held, buffer, sizeof held);
-    if (!(held >= m->law.i_min && held <= m->law.i_max))   /* not what any step of this instance makes */
-        return mc_fail(inst, "FMU state: held current %g A outside [i_min, i_max]", held);
-    m->held = held;
+    controller_state s;
+    if (size != sizeof s) return mc_fail(inst, "FMU state of %zu bytes, expected %zu", size, sizeof s);
+    memcpy(&s, buffer, sizeof s);
+    /* not what any step or sample of this instance makes */
+    if (!(s.held >= m->law.i_min && s.held <= m->law.i_max))
+        return mc_fail(inst, "FMU state: held current %g A outside [i_min, i_max]", s.held);
+    if (!(s.pending >= m->law.i_min && s.pending <= m->law.i_max))
+        return mc_fail(inst, "FMU state: pending current %g A outside [i_min, i_max]", s.pending);
+    if (!isfinite(s.t0) || !(s.samples >= 0.0 && s.samples < 9007199254740992.0 && s.samples == floor(s.samples)))
+        return mc_fail(inst, "FMU state: sample clock (t0 = %g s, %g samples) is not one this FMU makes", s.t0,
+                       s.samples);
+    m->s = s;
     return MC_OK;
+}
+
+/* ---- Model Exchange */
+
+static double sample_time(const controller_model *m, double k) {
+    return m->s.t0 + k * m->sample_period;
+}
+
+void model_get_states(const mc_instance *inst, double *x) {
+    (void)inst, (void)x;
+}
+
+void model_set_states(mc_instance *inst, const double *x) {
+    (void)inst, (void)x;
+}
+
+int model_derivatives(mc_instance *inst, double *dx) {
+    (void)inst, (void)dx;
+    return MC_OK;
+}
+
+int model_set_time(mc_instance *inst) {
+    (void)inst;
+    return MC_OK;
+}
+
+/* An event at or (within a millionth of a period) before the next sample time takes the sample: a
+ * host reaches the time event we announced, maybe rounded; an event between samples (another FMU's)
+ * changes nothing. */
+int model_event_update(mc_instance *inst) {
+    controller_model *m = inst->model;
+    double current;
+    control_inputs u;
+    if (!(mc_time(inst) >= sample_time(m, m->s.samples) - 1e-6 * m->sample_period)) return MC_OK;
+    u.body_acceleration = mc_real(inst, VR_body_acceleration);
+    u.body_velocity = mc_real(inst, VR_body_velocity);
+    u.wheel_velocity = mc_real(inst, VR_wheel_velocity);
+    u.suspension_deflection = mc_real(inst, VR_suspension_deflection);
+    u.suspension_velocity = mc_real(inst, VR_suspension_velocity);
+    if (sample(inst, &m->law, &u, &current) != MC_OK) return MC_ERROR;
+    m->s.held = m->s.pending;
+    m->s.pending = current;
+    /* the next sample after the time reached (a host that skipped samples resumes on the grid) */
+    do {
+        m->s.samples += 1.0;
+    } while (sample_time(m, m->s.samples) <= mc_time(inst) + 1e-6 * m->sample_period);
+    return MC_OK;
+}
+
+int model_next_time_event(const mc_instance *inst, double *t_next) {
+    const controller_model *m = inst->model;
+    *t_next = sample_time(m, m->s.samples);
+    return 1;
 }

@@ -3,6 +3,11 @@
  *
  * State: the damper's internal states (Bouc-Wen z, y, u; the lag's i_eff) and whether the clamp warning
  * was logged. Parameters are parsed into the damper model by model_setup, not state.
+ *
+ * Model Exchange: the state vector is the spec's maximum [bouc_wen.z, bouc_wen.y, bouc_wen.u, lag.i_eff]
+ * (MODEL_N_CONTINUOUS_STATES = 4); a variant's own states (damper_n_states: [z, y, u] and/or [i_eff])
+ * sit in their slots, the unused slots read 0 with derivative 0. The derivative is damper_derivative,
+ * what damper_advance integrates in co-simulation, at the clamped current.
  */
 #include "model.h"
 
@@ -149,4 +154,56 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
     if (size != sizeof m->dyn) return mc_fail(inst, "FMU state of %zu bytes, expected %zu", size, sizeof m->dyn);
     memcpy(&m->dyn, buffer, sizeof m->dyn);
     return MC_OK;
+}
+
+/* Slot k of the ME state vector -> index in dyn.state, or -1 when the variant has no such state. */
+static int state_index(const damper_model *d, int slot) {
+    if (slot < 3) return d->inner_states == 3 ? slot : -1;
+    return d->lagged ? d->inner_states : -1;
+}
+
+typedef char me_state_slots_are_the_specs[(MODEL_N_CONTINUOUS_STATES == 4 && DAMPER_MAX_STATES == 4) ? 1 : -1];
+
+void model_get_states(const mc_instance *inst, double *x) {
+    const damper_fmu *m = inst->model;
+    for (int k = 0; k < MODEL_N_CONTINUOUS_STATES; k++) {
+        int i = state_index(&m->damper, k);
+        x[k] = i < 0 ? 0.0 : m->dyn.state[i];
+    }
+}
+
+void model_set_states(mc_instance *inst, const double *x) {
+    damper_fmu *m = inst->model;
+    for (int k = 0; k < MODEL_N_CONTINUOUS_STATES; k++) {
+        int i = state_index(&m->damper, k);
+        if (i >= 0) m->dyn.state[i] = x[k];
+    }
+}
+
+int model_derivatives(mc_instance *inst, double *dx) {
+    damper_fmu *m = inst->model;
+    double ds[DAMPER_MAX_STATES];
+    double x = mc_real(inst, VR_suspension_deflection), v = mc_real(inst, VR_suspension_velocity);
+    double current = clamped(inst, m, mc_real(inst, VR_current), mc_time(inst));
+    if (damper_n_states(&m->damper) > 0) damper_derivative(&m->damper, m->dyn.state, x, v, current, ds);
+    for (int k = 0; k < MODEL_N_CONTINUOUS_STATES; k++) {
+        int i = state_index(&m->damper, k);
+        dx[k] = i < 0 ? 0.0 : ds[i];
+    }
+    return MC_OK;
+}
+
+int model_set_time(mc_instance *inst) {
+    (void)inst;
+    return MC_OK;
+}
+
+int model_event_update(mc_instance *inst) {
+    (void)inst;
+    return MC_OK;
+}
+
+int model_next_time_event(const mc_instance *inst, double *t_next) {
+    (void)inst, (void)t_next;
+    return 0;
 }

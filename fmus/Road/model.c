@@ -9,9 +9,15 @@
  * Distances a step reaches are evaluated in model_step, so a grid that would pass ROAD_MAX_POINTS, or
  * a distance that overflows, refuses the step (the layer names the time; the message names the
  * distance) and keeps the state; model_outputs then only reads what exists.
+ *
+ * Model Exchange: a function of time without continuous states. fmi2SetTime evaluates the road there
+ * (as model_step does at the step's end, on the same nanosecond clock), refusing as a step does;
+ * time events at the profile's corners (mrc_road_next_corner: the ISO 8608 grid nodes, the CSV
+ * points, the bump's two ends), so a host integrating what the road drives restarts there.
  */
 #include "model.h"
 
+#include <math.h>
 #include <string.h>
 
 #include "road.h"
@@ -156,4 +162,53 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
     m->t = t;
     m->cached = 0;
     return MC_OK;
+}
+
+void model_get_states(const mc_instance *inst, double *x) {
+    (void)inst, (void)x;
+}
+
+void model_set_states(mc_instance *inst, const double *x) {
+    (void)inst, (void)x;
+}
+
+int model_derivatives(mc_instance *inst, double *dx) {
+    (void)inst, (void)dx;
+    return MC_OK;
+}
+
+int model_set_time(mc_instance *inst) {
+    road_model *m = inst->model;
+    char error[MRC_MESSAGE_SIZE];
+    double height, velocity, t = mrc_road_host_time(mc_time(inst));
+    if (evaluate(m, t, &height, &velocity, error, sizeof error) != 0) return mc_fail(inst, "%s", error);
+    m->t = t;
+    m->cached = 1;
+    m->height = height;
+    m->velocity = velocity;
+    return MC_OK;
+}
+
+int model_event_update(mc_instance *inst) {
+    (void)inst;   /* the profile is a function of time */
+    return MC_OK;
+}
+
+/* The corner's time, more than the Road's clock resolution (1 ns, road.h) after the current time: a
+ * corner nearer than that (one whose time rounds to now) is passed, as the road cannot tell it from
+ * now. */
+int model_next_time_event(const mc_instance *inst, double *t_next) {
+    const road_model *m = inst->model;
+    double now = mc_time(inst), s = mrc_road_distance(&m->road, now), corner;
+    int k;
+    if (!(m->road.speed > 0.0)) return 0;   /* standing still: the road under the tyre never changes */
+    for (k = 0; k < 8 && mrc_road_next_corner(&m->road, s, &corner); k++) {
+        double t = (corner - m->road.start_distance) / m->road.speed;
+        if (t - now > 1e-9) {
+            *t_next = t;
+            return 1;
+        }
+        s = corner;
+    }
+    return 0;
 }

@@ -4,6 +4,9 @@
  * State: x = [zs, vs, zu, vu]. It starts from the outputs body_displacement, body_velocity,
  * wheel_displacement and wheel_velocity (initial="exact", settable before initialization as FMI 2.0
  * allows; start 0, the Python flavour's fixed start). Parameters are read by model_setup, not state.
+ * Model Exchange: the same x is the state vector; its derivative is vehicle.derivative (eq. 10-11) with
+ * the road_height and damper_force inputs as they are (no road hold, no force linearisation: those
+ * approximate the inputs within a co-simulation step, which an ME host does not need).
  */
 #include "model.h"
 
@@ -80,4 +83,35 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
     if (size != sizeof m->x) return mc_fail(inst, "FMU state of %zu bytes, expected %zu", size, sizeof m->x);
     memcpy(m->x, buffer, sizeof m->x);
     return MC_OK;
+}
+
+void model_get_states(const mc_instance *inst, double *x) {
+    const vehicle_model *m = inst->model;
+    memcpy(x, m->x, sizeof m->x);
+}
+
+void model_set_states(mc_instance *inst, const double *x) {
+    vehicle_model *m = inst->model;
+    memcpy(m->x, x, sizeof m->x);
+}
+
+int model_derivatives(mc_instance *inst, double *dx) {
+    const vehicle_model *m = inst->model;
+    mrc_vehicle_derivative(m->x, &m->p, mc_real(inst, VR_road_height), mc_real(inst, VR_damper_force), dx);
+    return MC_OK;
+}
+
+int model_set_time(mc_instance *inst) {
+    (void)inst;   /* autonomous: time enters through the inputs */
+    return MC_OK;
+}
+
+int model_event_update(mc_instance *inst) {
+    (void)inst;
+    return MC_OK;
+}
+
+int model_next_time_event(const mc_instance *inst, double *t_next) {
+    (void)inst, (void)t_next;
+    return 0;
 }

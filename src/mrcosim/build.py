@@ -114,6 +114,8 @@ def _fmt(value) -> str:
 
 def _initial(var) -> str | None:
     """The ``initial`` attribute of a variable (None: not given, as for inputs)."""
+    if var.causality == "local":   # Model Exchange's local states and derivatives (spec.me_variables)
+        return "calculated"
     if var.causality == "output":
         return "exact" if var.exact_start else "calculated"
     if var.causality == "parameter":
@@ -124,9 +126,10 @@ def _initial(var) -> str | None:
 DEFAULT_EXPERIMENT = {"startTime": "0.0", "stopTime": "1.0", "stepSize": "0.001"}
 
 
-def unit_definitions(root: Element, spec: ComponentSpec) -> None:
-    """<UnitDefinitions> of the spec's units (the same element in FMI 2.0 and 3.0)."""
-    units = sorted({v.unit for v in spec.variables if v.unit})
+def unit_definitions(root: Element, spec: ComponentSpec, variables=None) -> None:
+    """<UnitDefinitions> of the units of ``variables`` (default the spec's; the same element in FMI 2.0
+    and 3.0)."""
+    units = sorted({v.unit for v in (spec.variables if variables is None else variables) if v.unit})
     unknown = [u for u in units if u not in UNITS]
     if unknown:
         raise BuildError(f"{spec.name}: units {unknown} are not in mrcosim.spec.UNITS")
@@ -154,7 +157,8 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
     if kind not in KINDS:
         raise BuildError(f"unknown FMU kind '{kind}'; known: {', '.join(KINDS)}")
     native = kind == "native"
-    variables = spec.variables
+    # the native FMUs hold Model Exchange too: its variables follow the co-simulation ones
+    variables = spec.native_variables if native else spec.variables
     root = Element("fmiModelDescription", {
         "fmiVersion": "2.0",
         "modelName": spec.name,
@@ -182,12 +186,29 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
         files = SubElement(cosim, "SourceFiles")
         for name in source_files:
             SubElement(files, "File", {"name": name})
-    unit_definitions(root, spec)
+    if native:   # the same binary, the same capabilities (FMI 2.0 section 3.3); the schema puts it first
+        me = Element("ModelExchange", {
+            "modelIdentifier": spec.name,
+            "needsExecutionTool": "false",
+            "completedIntegratorStepNotNeeded": "true",
+            "canBeInstantiatedOnlyOncePerProcess": "false",
+            "canNotUseMemoryManagementFunctions": "false",
+            "canGetAndSetFMUstate": "true",
+            "canSerializeFMUstate": "true",
+        })
+        if source_files:
+            files = SubElement(me, "SourceFiles")
+            for name in source_files:
+                SubElement(files, "File", {"name": name})
+        root.insert(list(root).index(cosim), me)
+    unit_definitions(root, spec, variables)
     cats = SubElement(root, "LogCategories")
     for name, text in (NATIVE_LOG_CATEGORIES if native else LOG_CATEGORIES).items():
         SubElement(cats, "Category", {"name": name, "description": text})
     SubElement(root, "DefaultExperiment", DEFAULT_EXPERIMENT)
     mvars = SubElement(root, "ModelVariables")
+    states = spec.me.states if native else ()
+    derivative_of = {state.derivative_name: state.name for state in states}
     index = {}
     for vr, var in enumerate(variables):
         index[var.name] = vr + 1
@@ -201,7 +222,9 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
             type_attrs["unit"] = var.unit
         if var.choices:   # a selector: its codes (spec.SELECTOR_TYPE), named in the description
             type_attrs.update({"min": "1", "max": str(len(var.choices))})
-        if var.causality != "output" or var.exact_start:
+        if var.name in derivative_of:
+            type_attrs["derivative"] = str(index[derivative_of[var.name]])
+        if var.causality not in ("output", "local") or var.exact_start:
             type_attrs["start"] = _fmt(var.start)
         SubElement(sv, var.type, type_attrs)
     structure = SubElement(root, "ModelStructure")
@@ -213,10 +236,17 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
         if deps:
             attrs["dependenciesKind"] = " ".join("dependent" for _ in var.depends_on)
         SubElement(outs, "Unknown", attrs)
-    calculated = [v for v in outputs if not v.exact_start]
+    if states:   # no dependencies attribute: a derivative may depend on every state and input
+        ders = SubElement(structure, "Derivatives")
+        for state in states:
+            SubElement(ders, "Unknown", {"index": str(index[state.derivative_name])})
+    calculated = [v for v in outputs if not v.exact_start] + [v for v in variables if v.causality == "local"]
     if calculated:
         init = SubElement(structure, "InitialUnknowns")
         for var in calculated:
+            if var.causality == "local":   # no dependencies attribute: on every known
+                SubElement(init, "Unknown", {"index": str(index[var.name])})
+                continue
             deps = _initial_dependencies(spec, var)
             attrs = {"index": str(index[var.name]), "dependencies": " ".join(str(index[d]) for d in deps)}
             if deps:
@@ -320,7 +350,10 @@ ZERO_GUID = "00000000-0000-0000-0000-000000000000"
 
 
 def c_identifier(name: str) -> str:
-    """The C name of a variable: its FMI name with '.' -> '_' (``VR_<identifier>`` is its value reference)."""
+    """The C name of a variable: its FMI name with '.' -> '_' and der(x) -> der_x (``VR_<identifier>`` is
+    its value reference)."""
+    if name.startswith("der(") and name.endswith(")"):
+        name = "der_" + name[4:-1]
     ident = name.replace(".", "_")
     if not _C_IDENTIFIER.match(ident):
         raise BuildError(f"variable '{name}' has no C identifier ('{ident}')")
@@ -343,11 +376,13 @@ def _c_limit(value: int) -> str:
 def model_vars_header(spec: ComponentSpec, guid: str) -> str:
     """``model_vars.h`` of a native FMU (contract: native/fmi2/model.h), generated from the spec.
 
-    Value reference = index in ``spec.variables``, as in modelDescription.xml. Also carries the
-    bounds of ``mrcosim.physics.limits`` as ``MC_LIMIT_<NAME>`` and the variant names.
+    Value reference = index in ``spec.native_variables``, as in modelDescription.xml. Also carries the
+    bounds of ``mrcosim.physics.limits`` as ``MC_LIMIT_<NAME>``, the variant names and Model Exchange's
+    continuous states (MODEL_N_CONTINUOUS_STATES, their value references MODEL_STATE_VRS, their
+    derivatives' MODEL_DERIVATIVE_VRS, MODEL_STATE_NOMINALS; MODEL_N_EVENT_INDICATORS, 0).
     """
     from .physics import limits
-    variables = spec.variables
+    variables = spec.native_variables
     idents = [c_identifier(v.name) for v in variables]
     clash = sorted({i for i in idents if idents.count(i) > 1})
     if clash:
@@ -377,7 +412,17 @@ def model_vars_header(spec: ComponentSpec, guid: str) -> str:
     lines += ["", "/* value references */", "enum {"]
     for vr, ident in enumerate(idents):
         lines.append(f"    VR_{ident} = {vr},")
-    lines += ["};", "", "#ifdef MC_DEFINE_VARIABLE_TABLE", "/* selectors: the name of code k is [k - 1] */"]
+    lines += ["};", ""]
+    states = spec.me.states
+    vr_of = {v.name: vr for vr, v in enumerate(variables)}
+    lines += ["/* Model Exchange: continuous states in state-vector order (mrcosim.spec.ModelExchange) */",
+              f"#define MODEL_N_CONTINUOUS_STATES {len(states)}",
+              "#define MODEL_N_EVENT_INDICATORS 0"]
+    if states:
+        lines += ["#define MODEL_STATE_VRS " + ", ".join(str(vr_of[s.name]) for s in states),
+                  "#define MODEL_DERIVATIVE_VRS " + ", ".join(str(vr_of[s.derivative_name]) for s in states),
+                  "#define MODEL_STATE_NOMINALS " + ", ".join(_c_double(s.nominal) for s in states)]
+    lines += ["", "#ifdef MC_DEFINE_VARIABLE_TABLE", "/* selectors: the name of code k is [k - 1] */"]
     for var, ident in zip(variables, idents):
         if var.choices:
             lines.append(f"static const char *const MODEL_CHOICES_{ident}[] = "
@@ -708,7 +753,8 @@ def check_names(names: list[str] | None) -> dict[str, ComponentSpec]:
 NATIVE_DIR = SRC / "native"
 FMI2_DIR = NATIVE_DIR / "fmi2"
 PHYSICS_DIR = NATIVE_DIR / "physics"
-FMI2_LAYER = ("fmi2_cs.c", "fmi2_common.h", "model.h", "state.c", "state.h")
+FMI2_LAYER = ("fmi2_cs.c", "fmi2_me.c", "fmi2_common.h", "model.h", "state.c", "state.h")
+INCLUDED_ONLY = ("fmi2_me.c",)   # the Model Exchange functions: included by fmi2_cs.c (one instance core)
 FMI_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
 _INCLUDE_RE = re.compile(r'^\s*#\s*include\s+"([^"]+)"', re.MULTILINE)
 LIBRARY_SUFFIX = {"linux64": ".so", "win64": ".dll", "darwin64": ".dylib"}
@@ -748,7 +794,8 @@ def native_sources(spec: ComponentSpec, guid: str) -> dict[str, bytes]:
 
 
 def _c_files(sources: dict[str, bytes]) -> tuple[str, ...]:
-    return tuple(n for n in sorted(sources) if n.endswith(".c"))
+    """The C files compiled (each one translation unit): not those another one includes."""
+    return tuple(n for n in sorted(sources) if n.endswith(".c") and n not in INCLUDED_ONLY)
 
 
 def _compile_native(sources: dict[str, bytes], platform: str, name: str, not_compiled: tuple[str, ...] = ()) -> bytes:

@@ -76,8 +76,40 @@ def flavours_section(spec: ComponentSpec) -> str:
     ])
 
 
+def model_exchange_section(spec: ComponentSpec) -> str:
+    """The native build's Model Exchange interface, from the spec's ``me`` (states, sample period, events)."""
+    me = spec.me
+    lines = ["## Model Exchange (native build)", "",
+             "The native archive holds FMI 2.0 Model Exchange beside co-simulation (one binary, the same model "
+             "code: `src/mrcosim/native/fmi2/fmi2_me.c`). No event indicators: every event is a time event "
+             "(`nextEventTime` of `fmi2NewDiscreteStates`)."]
+    if me.states:
+        lines += ["", f"Continuous states, in state-vector order ({len(me.states)}): "
+                  + ", ".join(f"`{s.name}` (derivative `{s.derivative_name}`, nominal {s.nominal})" for s in me.states)
+                  + "." + (f" {me.states_note[0].upper()}{me.states_note[1:]}." if me.states_note else "")]
+    else:
+        lines += ["", "No continuous states."]
+    if me.sample_period:
+        name, default, _ = me.sample_period
+        lines += ["", f"Sampled: time events every `{name}` s (default {default}) from the start time; co-simulation "
+                      "samples at each doStep instead."]
+    if me.time_events:
+        lines += ["", f"Time events: {me.time_events}."]
+    extra = spec.me_variables
+    if extra:
+        lines += ["", "Variables added for Model Exchange (after the co-simulation ones: every value reference "
+                      "above stays):", "", "| name | causality | type | unit | start | description |",
+                  "|---|---|---|---|---|---|"]
+        for var in extra:
+            start = var.start if var.causality == "parameter" else ""
+            lines.append(f"| `{var.name}` | {var.causality} | {var.type} | {_cell(var.unit or '')} | {_cell(start)} | "
+                         f"{_cell(var.description)} |")
+    return "\n".join(lines)
+
+
 def generated_block(spec: ComponentSpec) -> str:
-    return f"{BEGIN}\n{flavours_section(spec)}\n\n## Variables\n\n{variables_table(spec)}\n{END}"
+    return (f"{BEGIN}\n{flavours_section(spec)}\n\n## Variables\n\n{variables_table(spec)}\n\n"
+            f"{model_exchange_section(spec)}\n{END}")
 
 
 def render_readme(spec: ComponentSpec, current: str) -> str:

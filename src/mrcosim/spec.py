@@ -73,7 +73,9 @@ UNITS: dict[str, dict[str, int]] = {
     "m/(s.A)": {"m": 1, "s": -1, "A": -1},
     "m/(s.A2)": {"m": 1, "s": -1, "A": -2},
     "A": {"A": 1},
+    "A/s": {"A": 1, "s": -1},
     "V": {"kg": 1, "m": 2, "s": -3, "A": -1},
+    "V/s": {"kg": 1, "m": 2, "s": -4, "A": -1},
     "V/A": {"kg": 1, "m": 2, "s": -3, "A": -2},
     "1/V": {"kg": -1, "m": -2, "s": 3, "A": 1},
     "N.s/(m.V)": {"s": 2, "m": -2, "A": 1},
@@ -135,6 +137,46 @@ class Variable:
 
 
 @dataclass(frozen=True)
+class State:
+    """A continuous state of the component's Model Exchange interface (FMI 2.0 and 3.0).
+
+    ``name`` is an output port of the spec (the Vehicle's states are its outputs) or, when
+    ``description`` is given, a local variable declared here (the Damper's internal states). Its
+    derivative is the local variable ``der(<name>)`` in ``unit``/s (``derivative_name``,
+    ``derivative_unit``): written down here once, never by hand elsewhere. ``nominal`` is its
+    order of magnitude (fmi2GetNominalsOfContinuousStates; a host scales its absolute tolerance
+    by it)."""
+    name: str
+    nominal: float = 1.0
+    description: str = ""      # a local state only
+    unit: str | None = None    # a local state only (a port's unit is the port's)
+
+    @property
+    def derivative_name(self) -> str:
+        return f"der({self.name})"
+
+
+DERIVATIVE_UNITS = {"m": "m/s", "m/s": "m/s2", "V": "V/s", "A": "A/s"}
+"""The unit of d(x)/dt for a state in unit x (the derivative variables' units; UNITS names each)."""
+
+
+@dataclass(frozen=True)
+class ModelExchange:
+    """What a component's Model Exchange interface needs beyond its co-simulation ports, declared once.
+
+    ``states``: its continuous states in state-vector order (``State``), the maximum over its
+    variants; ``states_note`` says which a variant uses (the others have derivative 0).
+    ``sample_period``: a sampled component (the Controller) has time events every ``sample_period``
+    seconds, a parameter declared here (name, default, description); co-simulation samples at each
+    doStep instead. ``time_events``: what else makes time events, for the README and the notes.
+    The FMU has no event indicators: every event of these components is a time event."""
+    states: tuple[State, ...] = ()
+    states_note: str = ""
+    sample_period: "tuple[str, float, str] | None" = None
+    time_events: str = ""
+
+
+@dataclass(frozen=True)
 class ComponentSpec:
     name: str                          # FMU model name and model identifier
     kind: str                          # "road" | "vehicle" | "damper" | "controller" | "actuator"
@@ -151,6 +193,8 @@ class ComponentSpec:
     # String parameters of the physics that pick behaviour, key -> names in code order (SELECTOR_TYPE);
     # the FMU declares them as codes, the master and the slaves speak names.
     selectors: Callable[[], dict] = lambda: {}
+    # Model Exchange: states, sample period, time events (ModelExchange); me_variables derive from it.
+    me: ModelExchange = field(default_factory=ModelExchange)
 
     @property
     def variables(self) -> tuple[Variable, ...]:
@@ -173,6 +217,31 @@ class ComponentSpec:
         inputs = [p for p in self.ports if p.causality == "input"]
         outputs = [p for p in self.ports if p.causality == "output"]
         return tuple(params + inputs + outputs)
+
+    @property
+    def me_variables(self) -> tuple[Variable, ...]:
+        """The variables the native FMUs add for Model Exchange, after ``variables`` in value-reference
+        order (so every co-simulation value reference stays): the sample-period parameter, the local
+        states, then one derivative per state (``State.derivative_name``). The Python flavour
+        (co-simulation only) has none of them."""
+        ports = {v.name: v for v in self.variables}
+        extra = []
+        if self.me.sample_period:
+            name, default, description = self.me.sample_period
+            extra.append(Variable(name, REAL, "parameter", description, "s", float(default)))
+        for state in self.me.states:
+            if state.description:
+                extra.append(Variable(state.name, REAL, "local", state.description, state.unit, 0.0))
+        for state in self.me.states:
+            unit = ports[state.name].unit if state.name in ports else state.unit
+            extra.append(Variable(state.derivative_name, REAL, "local",
+                                  f"Time derivative of {state.name} (Model Exchange)", DERIVATIVE_UNITS[unit], 0.0))
+        return tuple(extra)
+
+    @property
+    def native_variables(self) -> tuple[Variable, ...]:
+        """Every variable of a native FMU (both interfaces): ``variables`` then ``me_variables``."""
+        return self.variables + self.me_variables
 
     def by_causality(self, causality: str) -> tuple[Variable, ...]:
         return tuple(v for v in self.variables if v.causality == causality)
@@ -234,6 +303,10 @@ ROAD = ComponentSpec(
         "sine": "sinusoidal road",
         "csv": "playback of a measured profile, CSV with columns distance,height (m)",
     },
+    me=ModelExchange(time_events="a function of time without states; time events where the profile has "
+                                 "corners (a kink in the height, so a jump in road_velocity): the start and end "
+                                 "of the bump, every point of a CSV profile and every grid node of the filtered "
+                                 "ISO 8608 road (linear between nodes); none for the smooth sine and sum of sines"),
 )
 
 VEHICLE = ComponentSpec(
@@ -268,6 +341,12 @@ VEHICLE = ComponentSpec(
                                  "4 static tyre deflections (ms+mu)*g0/kt")),
     ),
     parameters=lambda: vehicle.PARAMETERS,
+    me=ModelExchange(
+        states=(State("body_displacement", 0.01), State("body_velocity", 0.1),
+                State("wheel_displacement", 0.01), State("wheel_velocity", 0.1)),
+        states_note="the states are the outputs zs, vs, zu, vu; in Model Exchange the derivatives are eq. 10-11 "
+                    "with the damper_force and road_height inputs as they are (road_velocity and "
+                    "damper_force_velocity_gradient serve co-simulation's sub-stepping only)"),
 )
 
 _DAMPER_INPUTS = ("suspension_deflection", "suspension_velocity", "current")
@@ -298,6 +377,15 @@ DAMPER = ComponentSpec(
         "bingham": "Bingham plastic model F = c0*v + fc*sgn(v) + f0",
         "linear": "linear passive damper F = c*v (ignores the current)",
     },
+    me=ModelExchange(
+        states=(State("bouc_wen.z", 0.001, "Bouc-Wen hysteretic variable z (bouc_wen variant; else 0)", "m"),
+                State("bouc_wen.y", 0.01, "Bouc-Wen internal displacement y (bouc_wen variant; else 0)", "m"),
+                State("bouc_wen.u", 1.0, "Bouc-Wen filtered command voltage u (bouc_wen variant; else 0)", "V"),
+                State("lag.i_eff", 0.1, "Effective coil current of the first-order current lag "
+                                        "(lag.time_constant > 0; else 0)", "A")),
+        states_note="the maximum over the variants: bouc_wen uses z, y, u; a lag (lag.time_constant > 0) adds "
+                    "i_eff; tanh, bingham and linear without a lag have no states. An unused state stays 0 "
+                    "with derivative 0"),
 )
 
 CONTROLLER = ComponentSpec(
@@ -320,6 +408,11 @@ CONTROLLER = ComponentSpec(
     variant_key="variant",
     selectors=lambda: {"variant": tuple(control.VARIANTS), "fuzzy.rule_pb_pb": control.CURRENT_SETS},
     variants=control.VARIANTS,
+    me=ModelExchange(sample_period=(
+        "sample_period", 0.001,
+        "Model Exchange only: the law samples its inputs every sample_period s (time events from the start "
+        "time; the output holds the previous sample's current, one sample of computation delay). "
+        "Co-simulation samples at each doStep instead and ignores it")),
 )
 
 ACTUATOR = ComponentSpec(
@@ -333,6 +426,8 @@ ACTUATOR = ComponentSpec(
         _out("current", "Coil current of the level being run", "A"),
     ),
     parameters=lambda: actuator.PARAMETERS,
+    me=ModelExchange(time_events="a function of time without states; a time event at each change of current "
+                                 "level"),
 )
 
 COMPONENTS = (ROAD, VEHICLE, DAMPER, CONTROLLER, ACTUATOR)

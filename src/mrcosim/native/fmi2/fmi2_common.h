@@ -16,11 +16,18 @@
 
 #include "fmi2Functions.h"
 
-/* doStep is synchronous: stepInProgress never exists; a refused step is fmi2Error (error state). */
-enum { ST_INSTANTIATED = 1, ST_INIT = 2, ST_STEP = 4, ST_TERMINATED = 8, ST_ERROR = 16, ST_FATAL = 32 };
-#define ALL_BUT_FATAL (ST_INSTANTIATED | ST_INIT | ST_STEP | ST_TERMINATED | ST_ERROR)
-#define GETTER_STATES (ST_INIT | ST_STEP | ST_TERMINATED | ST_ERROR)
-#define SETTER_STATES (ST_INSTANTIATED | ST_INIT | ST_STEP)
+/* doStep is synchronous: stepInProgress never exists; a refused step is fmi2Error (error state).
+ * ST_EVENT and ST_CONT are Model Exchange's eventMode and continuousTimeMode (FMI 2.0 section 3.2.3),
+ * which a co-simulation instance never enters (and ST_STEP is co-simulation's only). */
+enum {
+    ST_INSTANTIATED = 1, ST_INIT = 2, ST_STEP = 4, ST_TERMINATED = 8, ST_ERROR = 16, ST_FATAL = 32,
+    ST_EVENT = 64, ST_CONT = 128
+};
+#define CS_STATES (ST_INSTANTIATED | ST_INIT | ST_STEP | ST_TERMINATED | ST_ERROR)
+#define ME_STATES (ST_INSTANTIATED | ST_INIT | ST_EVENT | ST_CONT | ST_TERMINATED | ST_ERROR)
+#define ALL_BUT_FATAL (CS_STATES | ME_STATES)
+#define GETTER_STATES (ST_INIT | ST_STEP | ST_EVENT | ST_CONT | ST_TERMINATED | ST_ERROR)
+#define SETTER_STATES (ST_INSTANTIATED | ST_INIT | ST_STEP | ST_EVENT | ST_CONT)
 #define STATUS_STATES (ST_STEP | ST_TERMINATED)
 
 #define ERROR_STATE_NOTE \
@@ -34,6 +41,8 @@ static inline const char *fmi2_state_name(int state) {
     case ST_STEP: return "stepComplete";
     case ST_TERMINATED: return "terminated";
     case ST_ERROR: return "error";
+    case ST_EVENT: return "eventMode";
+    case ST_CONT: return "continuousTimeMode";
     default: return "fatal";
     }
 }
@@ -41,8 +50,8 @@ static inline const char *fmi2_state_name(int state) {
 /* "instantiated, initializationMode" for a mask of states, into buffer. */
 static inline const char *fmi2_allowed_states(int mask, char *buffer, size_t size) {
     buffer[0] = '\0';
-    for (int bit = ST_INSTANTIATED; bit <= ST_ERROR; bit <<= 1) {
-        if (!(mask & bit)) continue;
+    for (int bit = ST_INSTANTIATED; bit <= ST_CONT; bit <<= 1) {
+        if (!(mask & bit) || bit == ST_FATAL) continue;
         if (*buffer) strncat(buffer, ", ", size - strlen(buffer) - 1);
         strncat(buffer, fmi2_state_name(bit), size - strlen(buffer) - 1);
     }
@@ -120,6 +129,7 @@ typedef struct {
     char *name;                     /* the instance name (allocated by the layer) */
     fmi2CallbackFunctions host;     /* the host's callbacks, copied */
     int state;                      /* ST_* */
+    int model_exchange;             /* instantiated as fmi2ModelExchange (0: co-simulation) */
     int logging_on;
     size_t n_categories;
     char **categories;
@@ -194,8 +204,14 @@ static inline fmi2Status fmi2_core_refuse_state(fmi2_core *c, const char *fn, in
         return fmi2Fatal;
     }
     char allowed[160];
+    /* only the states of this instance's interface are named */
+    int own = mask & (c->model_exchange ? ME_STATES : CS_STATES);
+    if (!own)
+        return fmi2_core_fail(c, fn, "illegal call: not a function of %s (this instance was instantiated as %s)",
+                              c->model_exchange ? "Model Exchange" : "co-simulation",
+                              c->model_exchange ? "fmi2ModelExchange" : "fmi2CoSimulation");
     return fmi2_core_fail(c, fn, "illegal call sequence: not allowed in state %s (allowed in: %s)",
-                          fmi2_state_name(c->state), fmi2_allowed_states(mask, allowed, sizeof allowed));
+                          fmi2_state_name(c->state), fmi2_allowed_states(own, allowed, sizeof allowed));
 }
 
 static inline void fmi2_core_free_categories(fmi2_core *c) {

@@ -1,4 +1,5 @@
-/* fmi2_cs.c: the shared FMI 2.0 co-simulation layer of every native mrcosim FMU.
+/* fmi2_cs.c: the shared FMI 2.0 layer of every native mrcosim FMU: the instance core, co-simulation and
+ * (in fmi2_me.c, included at the end: one translation unit, one instance type) Model Exchange.
  *
  * Compiled once per FMU together with the model's code (fmus/<Name>/model.c, contract in model.h)
  * and its generated model_vars.h. It owns everything FMI; the model owns its physics:
@@ -50,9 +51,12 @@ typedef struct {
     fmi2_core core;                 /* names, the host's callbacks, state, debug logging (fmi2_common.h) */
     mc_instance m;                  /* what the model sees; m.layer points back here */
     int set_up;                     /* model_setup succeeded and model_free has not run since */
-    int outputs_stale;              /* an input was set since the outputs were computed */
+    int outputs_stale;              /* an input (ME: also the time or a state) was set since the outputs were computed */
     double last_successful_time;
 } Instance;
+
+/* Model Exchange (fmi2_me.c): the continuous states and their derivatives into their variables. */
+static int me_refresh(Instance *g);
 
 static void *host_alloc(const fmi2CallbackFunctions *host, size_t nmemb, size_t size) {
     if (nmemb == 0 || size == 0) nmemb = size = 1;
@@ -144,6 +148,7 @@ static int refresh_outputs(Instance *g) {
         }
     }
     if (model_outputs(&g->m) != MC_OK) return MC_ERROR;
+    if (g->core.model_exchange && me_refresh(g) != MC_OK) return MC_ERROR;
     g->outputs_stale = 0;
     return MC_OK;
 }
@@ -218,9 +223,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: instanceName must be a non-empty string");
         return NULL;
     }
-    if (fmuType != fmi2CoSimulation) {
-        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: fmuType %d is not supported: this FMU is for "
-                 "co-simulation only (fmi2CoSimulation = %d)", (int)fmuType, (int)fmi2CoSimulation);
+    if (fmuType != fmi2CoSimulation && fmuType != fmi2ModelExchange) {
+        fmi2_log_host(functions, MODEL_NAME, name, fmi2Error, "fmi2Instantiate: fmuType %d is not an FMI 2.0 type "
+                 "(fmi2ModelExchange = %d, fmi2CoSimulation = %d)", (int)fmuType, (int)fmi2ModelExchange,
+                 (int)fmi2CoSimulation);
         return NULL;
     }
     if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
@@ -248,6 +254,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
     g->core.logging_on = loggingOn == fmi2True;
+    g->core.model_exchange = fmuType == fmi2ModelExchange;
     g->core.state = ST_INSTANTIATED;
     g->outputs_stale = 1;
     return g;
@@ -319,12 +326,12 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c) {
     g->set_up = 1;
     if (refresh_outputs(g) != MC_OK)
         return fail(g, "fmi2ExitInitializationMode", "outputs at t = %.9g s: %s", g->m.time, g->m.message);
-    g->core.state = ST_STEP;
+    g->core.state = g->core.model_exchange ? ST_EVENT : ST_STEP;   /* ME: the initial event iteration follows */
     return fmi2OK;
 }
 
 fmi2Status fmi2Terminate(fmi2Component c) {
-    GUARD(c, "fmi2Terminate", ST_STEP);
+    GUARD(c, "fmi2Terminate", ST_STEP | ST_EVENT | ST_CONT);
     g->core.state = ST_TERMINATED;
     return fmi2OK;
 }
@@ -348,7 +355,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
 /* ------------------------------------------------------------------ getters and setters */
 
 static fmi2Status before_get(Instance *g, const char *fn) {
-    if (g->outputs_stale && g->set_up && g->core.state == ST_STEP && refresh_outputs(g) != MC_OK)
+    if (g->outputs_stale && g->set_up && (g->core.state & (ST_STEP | ST_EVENT | ST_CONT)) && refresh_outputs(g) != MC_OK)
         return fail(g, fn, "outputs at t = %.9g s: %s", g->m.time, g->m.message);
     return fmi2OK;
 }
@@ -436,7 +443,7 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 /* The states a state may carry, and whether the model is set up in each (model_setup runs in
  * fmi2ExitInitializationMode; a failure there or in fmi2DoStep leads to the error state). */
 static const mc_state_rule STATE_RULES[] = {
-    {ST_INSTANTIATED, 0}, {ST_INIT, 0}, {ST_STEP, 1}, {ST_TERMINATED, 1}, {ST_ERROR, -1},
+    {ST_INSTANTIATED, 0}, {ST_INIT, 0}, {ST_STEP, 1}, {ST_TERMINATED, 1}, {ST_ERROR, -1}, {ST_EVENT, 1}, {ST_CONT, 1},
 };
 
 static int valid_utf8(const char *text) {
@@ -468,6 +475,9 @@ static fmi2Status state_restore(Instance *g, const mc_state *s, const char *fn) 
     const unsigned char *model_bytes;
     size_t model_size;
     if (mc_state_decode(&g->m, s, &layer, values, &model_bytes, &model_size) != MC_OK) return state_fail(g, fn);
+    if (!(layer.state & (g->core.model_exchange ? ME_STATES : CS_STATES)))   /* checked before anything changes */
+        return fail(g, fn, "the state was saved in state %s, which a %s instance has not",
+                    fmi2_state_name(layer.state), g->core.model_exchange ? "Model Exchange" : "co-simulation");
     int rebuild = layer.set_up && !(g->set_up && same_parameters(g, values));
     if (!layer.set_up || rebuild) release_model(g);
     for (int vr = 0; vr < MODEL_N_VARIABLES; vr++) {
@@ -602,3 +612,7 @@ fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *
     *value = g->last_successful_time;
     return fmi2OK;
 }
+
+/* ------------------------------------------------------------------ Model Exchange */
+
+#include "fmi2_me.c"

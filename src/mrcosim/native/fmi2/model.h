@@ -1,6 +1,6 @@
 /* model.h: the contract between the shared FMI layer (native/fmi2/) and per-model code (fmus/<Name>/model.c).
  *
- * The FMI layer (fmi2/fmi2_cs.c for FMI 2.0 co-simulation; an FMI 3.0 or Model Exchange layer later) owns
+ * The FMI layer (fmi2/fmi2_cs.c for FMI 2.0 co-simulation with fmi2/fmi2_me.c for Model Exchange; fmi3/ over them) owns
  * the instance: lifecycle, state machine, value-reference and type checks, value storage, logging, FMU
  * state. The model owns its physics: it validates parameters, keeps its own data (parsed parameters,
  * states), steps, and computes outputs. Model code sees only this header and its generated
@@ -37,6 +37,26 @@
  *                  calls model_state_load). A restored state must continue bit for bit. Fixed-size
  *                  plain data is easiest: memcpy a struct. model_state_load gets the size saved and
  *                  returns mc_fail on a mismatch.
+ *
+ *
+ * Model Exchange (fmi2/fmi2_me.c; the spec's ModelExchange declares the states, mrcosim.spec.State):
+ *   model_get_states / model_set_states
+ *                  the MODEL_N_CONTINUOUS_STATES continuous states, in the spec's order (the state
+ *                  vector of a host's integrator; nothing is read or written when there are none).
+ *                  Set only with finite values (the layer checks). A model whose variant uses fewer
+ *                  states (the Damper) reads 0 for the unused ones and ignores what is set there.
+ *   model_derivatives
+ *                  their time derivatives at the current time, states and inputs, from the same
+ *                  physics functions model_step integrates (finite inputs; the layer checks).
+ *   model_set_time the host moved the time (mc_time) in Model Exchange: a model whose outputs are a
+ *                  function of time (Road, Actuator) evaluates there; may refuse (mc_fail).
+ *   model_event_update
+ *                  the discrete update at an event (eventMode, fmi2NewDiscreteStates): the
+ *                  Controller samples when the time has reached its next sample. Finite inputs.
+ *   model_next_time_event
+ *                  1 and the next time event after mc_time into *t_next, or 0 when there is none.
+ *   Only the layer's Model Exchange instances call these; co-simulation calls none of them, so
+ *   co-simulation results do not change with them.
  *
  * Status: every hook returning int returns MC_OK (0) or the value of mc_fail (MC_ERROR).
  * Memory: only mc_alloc / mc_free (the host's allocateMemory / freeMemory callbacks); no globals.
@@ -138,5 +158,12 @@ void model_free(mc_instance *inst);
 size_t model_state_size(const mc_instance *inst);
 void model_state_save(const mc_instance *inst, void *buffer);
 int model_state_load(mc_instance *inst, const void *buffer, size_t size);
+
+void model_get_states(const mc_instance *inst, double *x);
+void model_set_states(mc_instance *inst, const double *x);
+int model_derivatives(mc_instance *inst, double *dx);
+int model_set_time(mc_instance *inst);
+int model_event_update(mc_instance *inst);
+int model_next_time_event(const mc_instance *inst, double *t_next);
 
 #endif

@@ -1267,6 +1267,54 @@ double mrc_road_distance(const MrcRoad *road, double t)
     return road->start_distance + road->speed * t;
 }
 
+int mrc_road_next_corner(const MrcRoad *road, double s, double *corner)
+{
+    if (!isfinite(s))
+        return 0;
+    switch (road->profile) {
+    case MRC_ROAD_ISO8608: {
+        double ds = road->spatial_step, c;
+        if (s < 0.0) {
+            *corner = 0.0;   /* flat before the first node */
+            return 1;
+        }
+        c = (floor(s / ds) + 1.0) * ds;
+        if (c <= s)
+            c += ds;
+        *corner = c;
+        return isfinite(c);
+    }
+    case MRC_ROAD_BUMP: {
+        double start = road->bump_position, end = road->bump_position + road->bump_length;
+        if (start > s) {
+            *corner = start;
+            return 1;
+        }
+        if (end > s) {
+            *corner = end;
+            return 1;
+        }
+        return 0;
+    }
+    case MRC_ROAD_CSV: {
+        size_t lo = 0, hi = road->samples;   /* the first distance > s */
+        while (lo < hi) {
+            size_t mid = lo + (hi - lo) / 2;
+            if (road->distances[mid] > s)
+                hi = mid;
+            else
+                lo = mid + 1;
+        }
+        if (lo >= road->samples)
+            return 0;
+        *corner = road->distances[lo];
+        return 1;
+    }
+    default:
+        return 0;   /* smooth */
+    }
+}
+
 int mrc_road_height_at(MrcRoad *road, double t, double *height, char *message, size_t size)
 {
     return mrc_road_height(road, mrc_road_distance(road, t), height, message, size);

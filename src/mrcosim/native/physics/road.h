@@ -110,6 +110,11 @@ double mrc_road_host_time(double t);
 
 /* distance(t) = start_distance + speed*t; height_at / velocity_at as in road.py. */
 double mrc_road_distance(const MrcRoad *road, double t);
+/* The first distance after s (m) where the profile has a corner: a kink of the height (road_velocity
+ * jumps: every grid node of the filtered ISO 8608 road, every point of a CSV profile) or of its slope
+ * (the two ends of the half-cosine bump); 1 and *corner, or 0 when none follows (sine and sum of
+ * sines are smooth). For Model Exchange's time events. */
+int mrc_road_next_corner(const MrcRoad *road, double s, double *corner);
 int mrc_road_height_at(MrcRoad *road, double t, double *height, char *message, size_t message_size);
 int mrc_road_velocity_at(MrcRoad *road, double t, double *velocity, char *message, size_t message_size);
 

@@ -50,18 +50,23 @@ typedef struct {
     double zr, zr_dot, damper_force, gradient, zd0, t_offset;
 } StepInputs;
 
+void mrc_vehicle_derivative(const double x[4], const MrcVehicleParameters *p, double zr, double damper_force,
+                            double dx[4])
+{
+    double fs = p->ks * (x[0] - x[2]) + damper_force;
+    dx[0] = x[1];
+    dx[1] = -fs / p->ms;
+    dx[2] = x[3];
+    dx[3] = (fs - p->kt * (x[2] - zr)) / p->mu;
+}
+
 /* the closure f(t_local, x) of QuarterCar.step around derivative() */
 static void f(const StepInputs *in, double t_local, const double x[4], double dx[4])
 {
     double t = in->t_offset + t_local;
     double force = in->damper_force + in->gradient * ((x[1] - x[3]) - in->zd0);
     double zr = in->zr + in->zr_dot * t;
-    const MrcVehicleParameters *p = in->p;
-    double fs = p->ks * (x[0] - x[2]) + force;
-    dx[0] = x[1];
-    dx[1] = -fs / p->ms;
-    dx[2] = x[3];
-    dx[3] = (fs - p->kt * (x[2] - zr)) / p->mu;
+    mrc_vehicle_derivative(x, in->p, zr, force, dx);
 }
 
 static void rk4_step(double x[4], double h, const StepInputs *in)

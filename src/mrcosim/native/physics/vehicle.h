@@ -49,6 +49,11 @@ int mrc_vehicle_check_parameters(const MrcVehicleParameters *p, char *message, s
  * h) when it would pass MAX_SUBSTEPS_PER_STEP or is not a number. */
 long mrc_vehicle_substeps(const MrcVehicleParameters *p, double h, char *message, size_t message_size);
 
+/* vehicle.derivative: dx/dt of eq. 10-11 at road height zr and damper force (what QuarterCar.step
+ * integrates, and Model Exchange's derivatives). */
+void mrc_vehicle_derivative(const double x[4], const MrcVehicleParameters *p, double zr, double damper_force,
+                            double dx[4]);
+
 /* QuarterCar.step: advance x over h. x is left untouched on failure. */
 int mrc_vehicle_step(double x[4], const MrcVehicleParameters *p, double h, double zr, double zr_dot,
                      double damper_force, double force_velocity_gradient, char *message, size_t message_size);
