@@ -99,7 +99,8 @@ int model_set_time(mc_instance *inst) {
     return MC_OK;
 }
 
-int model_event_update(mc_instance *inst) {
+int model_event_update(mc_instance *inst, int *again) {
+    *again = 0;
     (void)inst;   /* the level is a function of time */
     return MC_OK;
 }

@@ -8,11 +8,15 @@
  * damper.default_parameters("tanh")); a native FMU has no models/ folder, so those values are compiled in
  * from damper_defaults.h, generated from the same parameter set.
  *
- * Model Exchange: the same law, sampled at time events t0 + k*sample_period (t0 the start time): at
- * sample k the output takes the current sampled at k - 1 and the law samples the inputs again, so
- * the output lags one sample as in co-simulation with doStep = sample_period (which ignores
- * sample_period). Discrete state: the held current, the pending one and the samples taken. The
- * sample period is checked in either interface (one refusal whichever the host uses).
+ * Model Exchange: the same law, sampled at time events t0 + k*sample_period (t0 the start time), in
+ * two super-dense steps at the same time: the first fmi2NewDiscreteStates puts out the current sampled
+ * at k - 1 and asks for another iteration (newDiscreteStatesNeeded); the host propagates it (Damper
+ * force -> Vehicle acceleration -> these inputs); the second samples the inputs. So the law sees the
+ * body acceleration with the force at the current applied at t_k, as co-simulation's doStep from t_k
+ * does with the outputs of t_k, and the output lags one sample as in co-simulation with doStep =
+ * sample_period (which ignores sample_period). Discrete state: the held current, the pending one,
+ * the samples taken and the phase between the two steps. The sample period is checked in either
+ * interface (one refusal whichever the host uses).
  */
 #include "model.h"
 
@@ -31,6 +35,7 @@ typedef struct {
     double pending;   /* A, ME: the law at the last sample, the output from the next sample on */
     double t0;        /* s, ME: the start time, sample 0 */
     double samples;   /* ME: samples taken (an integer) */
+    double phase;     /* ME: 1 between the two event iterations of a sample (held updated, inputs not yet sampled) */
 } controller_state;
 
 typedef struct {
@@ -86,6 +91,7 @@ int model_setup(mc_instance *inst) {
     m->s.pending = m->s.held;
     m->s.t0 = mc_time(inst);
     m->s.samples = 0.0;
+    m->s.phase = 0.0;
     return MC_OK;
 }
 
@@ -135,9 +141,10 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
         return mc_fail(inst, "FMU state: held current %g A outside [i_min, i_max]", s.held);
     if (!(s.pending >= m->law.i_min && s.pending <= m->law.i_max))
         return mc_fail(inst, "FMU state: pending current %g A outside [i_min, i_max]", s.pending);
-    if (!isfinite(s.t0) || !(s.samples >= 0.0 && s.samples < 9007199254740992.0 && s.samples == floor(s.samples)))
-        return mc_fail(inst, "FMU state: sample clock (t0 = %g s, %g samples) is not one this FMU makes", s.t0,
-                       s.samples);
+    if (!isfinite(s.t0) || !(s.samples >= 0.0 && s.samples < 9007199254740992.0 && s.samples == floor(s.samples)) ||
+        !(s.phase == 0.0 || s.phase == 1.0))
+        return mc_fail(inst, "FMU state: sample clock (t0 = %g s, %g samples, phase %g) is not one this FMU makes",
+                       s.t0, s.samples, s.phase);
     m->s = s;
     return MC_OK;
 }
@@ -168,20 +175,27 @@ int model_set_time(mc_instance *inst) {
 
 /* An event at or (within a millionth of a period) before the next sample time takes the sample: a
  * host reaches the time event we announced, maybe rounded; an event between samples (another FMU's)
- * changes nothing. */
-int model_event_update(mc_instance *inst) {
+ * changes nothing. The sample is two iterations (file comment): held <- pending, then the inputs. */
+int model_event_update(mc_instance *inst, int *again) {
     controller_model *m = inst->model;
     double current;
     control_inputs u;
-    if (!(mc_time(inst) >= sample_time(m, m->s.samples) - 1e-6 * m->sample_period)) return MC_OK;
+    *again = 0;
+    if (m->s.phase == 0.0) {
+        if (!(mc_time(inst) >= sample_time(m, m->s.samples) - 1e-6 * m->sample_period)) return MC_OK;
+        m->s.held = m->s.pending;
+        m->s.phase = 1.0;
+        *again = 1;
+        return MC_OK;
+    }
     u.body_acceleration = mc_real(inst, VR_body_acceleration);
     u.body_velocity = mc_real(inst, VR_body_velocity);
     u.wheel_velocity = mc_real(inst, VR_wheel_velocity);
     u.suspension_deflection = mc_real(inst, VR_suspension_deflection);
     u.suspension_velocity = mc_real(inst, VR_suspension_velocity);
-    if (sample(inst, &m->law, &u, &current) != MC_OK) return MC_ERROR;
-    m->s.held = m->s.pending;
+    if (sample(inst, &m->law, &u, &current) != MC_OK) return MC_ERROR;   /* refused: phase 1 stays */
     m->s.pending = current;
+    m->s.phase = 0.0;
     /* the next sample after the time reached (a host that skipped samples resumes on the grid) */
     do {
         m->s.samples += 1.0;

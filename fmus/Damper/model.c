@@ -198,7 +198,8 @@ int model_set_time(mc_instance *inst) {
     return MC_OK;
 }
 
-int model_event_update(mc_instance *inst) {
+int model_event_update(mc_instance *inst, int *again) {
+    *again = 0;
     (void)inst;
     return MC_OK;
 }

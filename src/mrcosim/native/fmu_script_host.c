@@ -31,8 +31,22 @@
  *   trunc=N flip=OFFSET     damage the buffer for deser: drop its last N bytes / invert one byte
  *   save=PATH load=PATH     write the buffer to a file / replace it by a file's bytes (crafted states)
  *
+ * Model Exchange (the FMU's ME functions; a binary without them refuses these commands as usage):
+ *   instme                  fmi2Instantiate as fmi2ModelExchange ("host", logging on)
+ *   event cont              fmi2EnterEventMode / fmi2EnterContinuousTimeMode
+ *   newds                   fmi2NewDiscreteStates, repeated while newDiscreteStatesNeeded (keeps
+ *                           nextEventTime for euler=)
+ *   time=T                  fmi2SetTime
+ *   nx=N                    the number of continuous states the next commands pass
+ *   euler=N,H               N explicit Euler steps of H (shortened to a time event, which is then
+ *                           handled: event, newds, cont), each with fmi2CompletedIntegratorStep and
+ *                           a row after it (with '!': the first refused call ends the command)
+ *   ders states nominals    fmi2GetDerivatives / fmi2GetContinuousStates /
+ *                           fmi2GetNominalsOfContinuousStates, printed "d=v1,v2,..."
+ *   inds                    fmi2GetEventIndicators for 0 indicators
+ *
  * The host tracks the communication point: setup sets it, each accepted step advances it, sset and
- * deser restore the value saved with the state. Rows use %.17g: bit-exact comparisons are possible.
+ * deser restore the value saved with the state (Model Exchange: with the next time event known then). Rows use %.17g: bit-exact comparisons are possible.
  * Log messages go to stderr as "[instance|status|category] message".
  * At the end it reports on stderr how many blocks the FMU still holds from allocateMemory.
  * Exit code: 0 ok, 2 usage, 3 load error, 4 a call's status was not the expected one, 5 memory
@@ -78,6 +92,17 @@ typedef struct {
     fmi2SerializedFMUstateSizeTYPE *serialized_size;
     fmi2SerializeFMUstateTYPE *serialize;
     fmi2DeSerializeFMUstateTYPE *deserialize;
+    /* Model Exchange: NULL when the binary has none */
+    fmi2EnterEventModeTYPE *enter_event_mode;
+    fmi2NewDiscreteStatesTYPE *new_discrete_states;
+    fmi2EnterContinuousTimeModeTYPE *enter_continuous_time_mode;
+    fmi2CompletedIntegratorStepTYPE *completed_integrator_step;
+    fmi2SetTimeTYPE *set_time;
+    fmi2SetContinuousStatesTYPE *set_continuous_states;
+    fmi2GetDerivativesTYPE *get_derivatives;
+    fmi2GetEventIndicatorsTYPE *get_event_indicators;
+    fmi2GetContinuousStatesTYPE *get_continuous_states;
+    fmi2GetNominalsOfContinuousStatesTYPE *get_nominals;
 } Api;
 
 #if defined(FMU_HOST_STATIC)
@@ -106,6 +131,16 @@ static int load_api(const char *library, Api *api) {
     api->serialized_size = fmi2SerializedFMUstateSize;
     api->serialize = fmi2SerializeFMUstate;
     api->deserialize = fmi2DeSerializeFMUstate;
+    api->enter_event_mode = fmi2EnterEventMode;
+    api->new_discrete_states = fmi2NewDiscreteStates;
+    api->enter_continuous_time_mode = fmi2EnterContinuousTimeMode;
+    api->completed_integrator_step = fmi2CompletedIntegratorStep;
+    api->set_time = fmi2SetTime;
+    api->set_continuous_states = fmi2SetContinuousStates;
+    api->get_derivatives = fmi2GetDerivatives;
+    api->get_event_indicators = fmi2GetEventIndicators;
+    api->get_continuous_states = fmi2GetContinuousStates;
+    api->get_nominals = fmi2GetNominalsOfContinuousStates;
     return 0;
 }
 #else
@@ -122,6 +157,8 @@ static any_function find(void *library, const char *name) {
     return f;
 #endif
 }
+
+#define LOAD_OPTIONAL(field, name) (api->field = (name##TYPE *)find(library, #name))
 
 #define LOAD(field, name)                                                                  \
     do {                                                                                   \
@@ -161,6 +198,16 @@ static int load_api(const char *path, Api *api) {
     LOAD(serialized_size, fmi2SerializedFMUstateSize);
     LOAD(serialize, fmi2SerializeFMUstate);
     LOAD(deserialize, fmi2DeSerializeFMUstate);
+    LOAD_OPTIONAL(enter_event_mode, fmi2EnterEventMode);
+    LOAD_OPTIONAL(new_discrete_states, fmi2NewDiscreteStates);
+    LOAD_OPTIONAL(enter_continuous_time_mode, fmi2EnterContinuousTimeMode);
+    LOAD_OPTIONAL(completed_integrator_step, fmi2CompletedIntegratorStep);
+    LOAD_OPTIONAL(set_time, fmi2SetTime);
+    LOAD_OPTIONAL(set_continuous_states, fmi2SetContinuousStates);
+    LOAD_OPTIONAL(get_derivatives, fmi2GetDerivatives);
+    LOAD_OPTIONAL(get_event_indicators, fmi2GetEventIndicators);
+    LOAD_OPTIONAL(get_continuous_states, fmi2GetContinuousStates);
+    LOAD_OPTIONAL(get_nominals, fmi2GetNominalsOfContinuousStates);
     return 0;
 }
 #endif
@@ -203,7 +250,63 @@ typedef struct {
     double t;
     fmi2ValueReference outs[256];
     size_t n_out;
+    size_t nx;                /* ME: continuous states passed */
+    int next_event_defined;   /* ME: from the last newds */
+    double next_event;
+    int state_event_defined, buffer_event_defined;   /* ME: the host's next event, saved with the states */
+    double state_event, buffer_event;
 } Host;
+
+#define MAX_STATES 64
+
+static int row(Host *h);
+
+static void print_vector(const char *label, const double *v, size_t n) {
+    printf("%s=", label);
+    for (size_t i = 0; i < n; i++) printf("%s%.17g", i ? "," : "", v[i]);
+    printf("\n");
+}
+
+/* fmi2NewDiscreteStates until the FMU needs no further iteration (at most 100). */
+static fmi2Status new_discrete_states(Host *h) {
+    fmi2EventInfo info;
+    fmi2Status st;
+    int k = 0;
+    do {
+        memset(&info, 0, sizeof info);
+        st = h->api.new_discrete_states(h->c, &info);
+        if (st > fmi2Warning) return st;
+    } while (info.newDiscreteStatesNeeded == fmi2True && ++k < 100);
+    h->next_event_defined = info.nextEventTimeDefined == fmi2True;
+    h->next_event = info.nextEventTime;
+    return st;
+}
+
+/* N explicit Euler steps of H in continuous-time mode, time events handled (euler= in the comment). */
+static fmi2Status euler(Host *h, long n, double step, int *host_error) {
+    double x[MAX_STATES], dx[MAX_STATES];
+    for (long k = 0; k < n; k++) {
+        fmi2Boolean enter = fmi2False, stop = fmi2False;
+        double t_next = h->t + step;
+        int at_event = h->next_event_defined && h->next_event <= t_next;
+        fmi2Status st;
+        if (at_event) t_next = h->next_event;
+        if ((st = h->api.get_continuous_states(h->c, x, h->nx)) > fmi2Warning) return st;
+        if ((st = h->api.get_derivatives(h->c, dx, h->nx)) > fmi2Warning) return st;
+        for (size_t i = 0; i < h->nx; i++) x[i] += (t_next - h->t) * dx[i];
+        if ((st = h->api.set_time(h->c, t_next)) > fmi2Warning) return st;
+        h->t = t_next;
+        if ((st = h->api.set_continuous_states(h->c, x, h->nx)) > fmi2Warning) return st;
+        if ((st = h->api.completed_integrator_step(h->c, fmi2True, &enter, &stop)) > fmi2Warning) return st;
+        if (at_event || enter == fmi2True) {
+            if ((st = h->api.enter_event_mode(h->c)) > fmi2Warning) return st;
+            if ((st = new_discrete_states(h)) > fmi2Warning) return st;
+            if ((st = h->api.enter_continuous_time_mode(h->c)) > fmi2Warning) return st;
+        }
+        if ((*host_error = row(h)) != 0) return fmi2OK;
+    }
+    return fmi2OK;
+}
 
 static int row(Host *h) {
     fmi2Real values[256];
@@ -226,10 +329,13 @@ static fmi2ValueReference parse_vr(const char *text, const char **rest) {
 static int run(Host *h, char *cmd, int *host_error) {
     fmi2CallbackFunctions callbacks = {log_message, count_calloc, count_free, NULL, NULL};
     const char *rest;
-    if (strncmp(cmd, "inst", 4) == 0 && (cmd[4] == '\0' || cmd[4] == '=')) {
+    int me = strcmp(cmd, "instme") == 0;
+    if (me || (strncmp(cmd, "inst", 4) == 0 && (cmd[4] == '\0' || cmd[4] == '='))) {
         const char *guid = cmd[4] == '=' ? cmd + 5 : h->guid;
-        fmi2Component c = h->api.instantiate("host", fmi2CoSimulation, guid, h->resources, &callbacks, fmi2False,
-                                             fmi2True);
+        fmi2Component c;
+        if (me && !h->api.new_discrete_states) { fprintf(stderr, "instme: the binary has no Model Exchange\n"); return -1; }
+        c = h->api.instantiate("host", me ? fmi2ModelExchange : fmi2CoSimulation, guid, h->resources, &callbacks,
+                               fmi2False, fmi2True);
         if (!c) return fmi2Error;
         if (h->c) { fprintf(stderr, "inst: an instance exists (free it first)\n"); return -1; }
         h->c = c;
@@ -261,6 +367,43 @@ static int run(Host *h, char *cmd, int *host_error) {
         return fmi2OK;
     }
     if (strcmp(cmd, "row") == 0) { *host_error = row(h); return fmi2OK; }
+    if (strncmp(cmd, "nx=", 3) == 0) {
+        h->nx = (size_t)strtoul(cmd + 3, NULL, 10);
+        return h->nx <= MAX_STATES ? fmi2OK : -1;
+    }
+    if (!h->api.new_discrete_states &&
+        (strcmp(cmd, "event") == 0 || strcmp(cmd, "cont") == 0 || strcmp(cmd, "newds") == 0 ||
+         strncmp(cmd, "time=", 5) == 0 || strncmp(cmd, "euler=", 6) == 0 || strcmp(cmd, "ders") == 0 ||
+         strcmp(cmd, "states") == 0 || strcmp(cmd, "nominals") == 0 || strcmp(cmd, "inds") == 0)) {
+        fprintf(stderr, "%s: the binary has no Model Exchange\n", cmd);
+        return -1;
+    }
+    if (strcmp(cmd, "event") == 0) return h->api.enter_event_mode(h->c);
+    if (strcmp(cmd, "cont") == 0) return h->api.enter_continuous_time_mode(h->c);
+    if (strcmp(cmd, "newds") == 0) return new_discrete_states(h);
+    if (strncmp(cmd, "time=", 5) == 0) {
+        fmi2Status st = h->api.set_time(h->c, strtod(cmd + 5, NULL));
+        if (st <= fmi2Warning) h->t = strtod(cmd + 5, NULL);
+        return st;
+    }
+    if (strncmp(cmd, "euler=", 6) == 0) {
+        char *end;
+        long n = strtol(cmd + 6, &end, 10);
+        if (*end != ',') return -1;
+        return euler(h, n, strtod(end + 1, NULL), host_error);
+    }
+    if (strcmp(cmd, "ders") == 0 || strcmp(cmd, "states") == 0 || strcmp(cmd, "nominals") == 0) {
+        double v[MAX_STATES];
+        fmi2Status st = cmd[0] == 'd' ? h->api.get_derivatives(h->c, v, h->nx)
+                        : cmd[0] == 's' ? h->api.get_continuous_states(h->c, v, h->nx)
+                                        : h->api.get_nominals(h->c, v, h->nx);
+        if (st <= fmi2Warning) print_vector(cmd, v, h->nx);
+        return st;
+    }
+    if (strcmp(cmd, "inds") == 0) {
+        double z[1];
+        return h->api.get_event_indicators(h->c, z, 0);
+    }
     if (cmd[0] && cmd[1] == ':' && strchr("ribs", cmd[0])) {
         fmi2ValueReference vr = parse_vr(cmd + 2, &rest);
         if (*rest != '=') return -1;
@@ -293,10 +436,19 @@ static int run(Host *h, char *cmd, int *host_error) {
         }
         return fmi2OK;
     }
-    if (strcmp(cmd, "sget") == 0) { h->state_time = h->t; return h->api.get_state(h->c, &h->state); }
+    if (strcmp(cmd, "sget") == 0) {
+        h->state_time = h->t;
+        h->state_event_defined = h->next_event_defined;
+        h->state_event = h->next_event;
+        return h->api.get_state(h->c, &h->state);
+    }
     if (strcmp(cmd, "sset") == 0) {
         fmi2Status st = h->api.set_state(h->c, h->state);
-        if (st <= fmi2Warning) h->t = h->state_time;
+        if (st <= fmi2Warning) {
+            h->t = h->state_time;
+            h->next_event_defined = h->state_event_defined;
+            h->next_event = h->state_event;
+        }
         return st;
     }
     if (strcmp(cmd, "sfree") == 0) {
@@ -312,6 +464,8 @@ static int run(Host *h, char *cmd, int *host_error) {
         h->buffer = (char *)calloc(size ? size : 1, 1);
         h->buffer_size = size;
         h->buffer_time = h->state_time;
+        h->buffer_event_defined = h->state_event_defined;
+        h->buffer_event = h->state_event;
         return h->api.serialize(h->c, h->state, h->buffer, size);
     }
     if (strcmp(cmd, "deser") == 0) {
@@ -322,7 +476,11 @@ static int run(Host *h, char *cmd, int *host_error) {
             if (st > fmi2Warning) return st;
         }
         st = h->api.deserialize(h->c, h->buffer, h->buffer_size, &h->state);
-        if (st <= fmi2Warning) h->state_time = h->buffer_time;
+        if (st <= fmi2Warning) {
+            h->state_time = h->buffer_time;
+            h->state_event_defined = h->buffer_event_defined;
+            h->state_event = h->buffer_event;
+        }
         return st;
     }
     if (strncmp(cmd, "trunc=", 6) == 0) {

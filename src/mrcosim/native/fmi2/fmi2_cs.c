@@ -55,8 +55,9 @@ typedef struct {
     double last_successful_time;
 } Instance;
 
-/* Model Exchange (fmi2_me.c): the continuous states and their derivatives into their variables. */
-static int me_refresh(Instance *g);
+/* (fmi2_me.c) The continuous states into their variables and, with derivatives (Model Exchange), their
+ * derivatives into theirs: a co-simulation instance shows its states too (the Damper's internal ones). */
+static int me_refresh(Instance *g, int derivatives);
 
 static void *host_alloc(const fmi2CallbackFunctions *host, size_t nmemb, size_t size) {
     if (nmemb == 0 || size == 0) nmemb = size = 1;
@@ -148,7 +149,7 @@ static int refresh_outputs(Instance *g) {
         }
     }
     if (model_outputs(&g->m) != MC_OK) return MC_ERROR;
-    if (g->core.model_exchange && me_refresh(g) != MC_OK) return MC_ERROR;
+    if (me_refresh(g, g->core.model_exchange) != MC_OK) return MC_ERROR;
     g->outputs_stale = 0;
     return MC_OK;
 }

@@ -15,7 +15,9 @@
  *
  * Values: after a change of time, state or input the layer recomputes the outputs, the states'
  * variables and the derivatives' variables together before the next get (refresh_outputs ->
- * me_refresh), so fmi2GetReal of der(x) and fmi2GetDerivatives give the same bits. A non-finite
+ * me_refresh), so fmi2GetReal of der(x) and fmi2GetDerivatives give the same bits. A co-simulation
+ * instance updates the states' variables too (the Damper's bouc_wen.z, ...), not the derivatives'
+ * (they stay at their start, 0: co-simulation never evaluates them). A non-finite
  * input, time or state is refused with fmi2Error naming it and the time, as fmi2DoStep refuses one.
  */
 
@@ -37,17 +39,16 @@ static const double STATE_NOMINALS[MODEL_N_CONTINUOUS_STATES] = {MODEL_STATE_NOM
 #define N_STATE_SLOTS 1   /* no zero-length arrays in C99 */
 #endif
 
-static int me_refresh(Instance *g) {
+static int me_refresh(Instance *g, int derivatives) {
 #if MODEL_N_CONTINUOUS_STATES > 0
     double x[N_STATE_SLOTS], dx[N_STATE_SLOTS];
     model_get_states(&g->m, x);
+    for (int i = 0; i < MODEL_N_CONTINUOUS_STATES; i++) g->m.values[STATE_VRS[i]].real = x[i];
+    if (!derivatives) return MC_OK;
     if (model_derivatives(&g->m, dx) != MC_OK) return MC_ERROR;
-    for (int i = 0; i < MODEL_N_CONTINUOUS_STATES; i++) {
-        g->m.values[STATE_VRS[i]].real = x[i];
-        g->m.values[DERIVATIVE_VRS[i]].real = dx[i];
-    }
+    for (int i = 0; i < MODEL_N_CONTINUOUS_STATES; i++) g->m.values[DERIVATIVE_VRS[i]].real = dx[i];
 #else
-    (void)g;
+    (void)g, (void)derivatives;
 #endif
     return MC_OK;
 }
@@ -103,12 +104,13 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *fmi2eventInfo) 
     if (!fmi2eventInfo) return fail(g, fn, "a null pointer for fmi2eventInfo");
     if (me_check_inputs(g, fn, "event refused") != fmi2OK) return fmi2Error;
     g->m.message[0] = '\0';
-    if (model_event_update(&g->m) != MC_OK)
+    int again = 0;
+    if (model_event_update(&g->m, &again) != MC_OK)
         return fail(g, fn, "event at t = %.9g s failed: %s", g->m.time, g->m.message);
     g->outputs_stale = 1;
     double next = 0.0;
     int defined = model_next_time_event(&g->m, &next);
-    fmi2eventInfo->newDiscreteStatesNeeded = fmi2False;
+    fmi2eventInfo->newDiscreteStatesNeeded = again ? fmi2True : fmi2False;
     fmi2eventInfo->terminateSimulation = fmi2False;
     fmi2eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
     fmi2eventInfo->valuesOfContinuousStatesChanged = fmi2False;

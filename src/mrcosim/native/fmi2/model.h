@@ -53,6 +53,8 @@
  *   model_event_update
  *                  the discrete update at an event (eventMode, fmi2NewDiscreteStates): the
  *                  Controller samples when the time has reached its next sample. Finite inputs.
+ *                  *again = 1 asks the host for another iteration at the same time (another
+ *                  fmi2NewDiscreteStates after it propagated the new outputs: newDiscreteStatesNeeded).
  *   model_next_time_event
  *                  1 and the next time event after mc_time into *t_next, or 0 when there is none.
  *   Only the layer's Model Exchange instances call these; co-simulation calls none of them, so
@@ -163,7 +165,7 @@ void model_get_states(const mc_instance *inst, double *x);
 void model_set_states(mc_instance *inst, const double *x);
 int model_derivatives(mc_instance *inst, double *dx);
 int model_set_time(mc_instance *inst);
-int model_event_update(mc_instance *inst);
+int model_event_update(mc_instance *inst, int *again);
 int model_next_time_event(const mc_instance *inst, double *t_next);
 
 #endif
