@@ -33,7 +33,7 @@ from fmpy import read_model_description
 from mrcosim.exchange import compliance
 from mrcosim.native import toolchain
 from mrcosim.build import all_specs
-from mrcosim.native.toolchain import FMI2_CS_FUNCTIONS, ToolchainError, binary_info, compile_shared
+from mrcosim.native.toolchain import FMI2_CS_FUNCTIONS, FMI2_ME_FUNCTIONS, ToolchainError, binary_info, compile_shared
 
 FMU_NAMES = sorted(all_specs())
 
@@ -115,8 +115,9 @@ def test_darwin64_minimum_macos(unpacked, name):
 @pytest.mark.parametrize("name,platform", CASES, ids=IDS)
 def test_exports_every_fmi2_cosimulation_function_and_nothing_else(unpacked, name, platform):
     info = binary_info(_binary(unpacked, name, platform))
-    assert sorted(set(FMI2_CS_FUNCTIONS) - set(info.exports)) == []
-    assert sorted(set(info.exports) - set(FMI2_CS_FUNCTIONS)) == []
+    both = set(FMI2_CS_FUNCTIONS) | set(FMI2_ME_FUNCTIONS)   # one binary, both interfaces
+    assert sorted(both - set(info.exports)) == []
+    assert sorted(set(info.exports) - both) == []
     assert info.other_exports == []
 
 

@@ -83,12 +83,17 @@ def _variable_rows(md):
 
 @pytest.mark.parametrize("name", NAMES)
 def test_native_variables_are_the_python_flavours(fmu_dirs, name):
+    """The Python flavour's variables, value references and dependencies; then (native only, for Model
+    Exchange) the spec's me_variables."""
     native, python = (read_model_description(str(fmu_dirs[k] / f"{name}.fmu")) for k in KINDS)
-    assert _variable_rows(native) == _variable_rows(python)
+    rows = _variable_rows(python)
+    assert _variable_rows(native)[:len(rows)] == rows
+    assert [v.name for v in native.modelVariables[len(rows):]] == [v.name for v in SPECS[name].me_variables]
     deps = lambda md: [(u.variable.name, [d.name for d in (u.dependencies or [])]) for u in md.outputs]
     assert deps(native) == deps(python)
     initial = lambda md: [(u.variable.name, [d.name for d in (u.dependencies or [])]) for u in md.initialUnknowns]
-    assert initial(native) == initial(python)
+    locals_ = [(v.name, []) for v in SPECS[name].me_variables if v.causality == "local"]
+    assert initial(native) == initial(python) + locals_
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -102,9 +107,15 @@ def test_native_capabilities_and_sources(native_fmu_dir, name):
         names = zf.namelist()
         root = ElementTree.fromstring(zf.read("modelDescription.xml"))
     c_files = sorted(n[len("sources/"):] for n in names if n.startswith("sources/") and n.endswith(".c"))
-    listed = [f.get("name") for f in root.findall("./CoSimulation/SourceFiles/File")]
-    assert sorted(listed) == c_files
-    assert {"fmi2_cs.c", "model.c"} <= set(c_files)
+    # fmi2_me.c is included by fmi2_cs.c (one instance core): in sources/, not compiled on its own
+    compiled = [n for n in c_files if n not in build.INCLUDED_ONLY]
+    for interface in ("CoSimulation", "ModelExchange"):
+        listed = [f.get("name") for f in root.findall(f"./{interface}/SourceFiles/File")]
+        assert sorted(listed) == compiled, interface
+    assert {"fmi2_cs.c", "model.c"} <= set(compiled) and "fmi2_me.c" in c_files
+    me = md.modelExchange
+    assert me.needsExecutionTool is False
+    assert me.canGetAndSetFMUstate is True and me.canSerializeFMUstate is True
     for header in ("model.h", "model_vars.h", "fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h"):
         assert f"sources/{header}" in names
     assert not [n for n in names if n.startswith("resources/")], "a native FMU needs no resources"

@@ -35,7 +35,7 @@ from pathlib import Path
 import pytest
 from fmpy import read_model_description
 
-from mrcosim.build import all_specs
+from mrcosim.build import INCLUDED_ONLY, all_specs
 from mrcosim.exchange import compliance
 from mrcosim.native import toolchain
 from mrcosim.physics import limits
@@ -180,7 +180,7 @@ class Hosts(dict):
         src = folder / "sources"
         exe = folder / f"{name}_sanitized"
         cmd = [self.gcc, *SANITIZE_FLAGS, "-DFMU_HOST_STATIC", f"-I{src}", "-o", str(exe),
-               *sorted(str(p) for p in src.glob("*.c")), str(SCRIPT_HOST), "-lm"]
+               *sorted(str(p) for p in src.glob("*.c") if p.name not in INCLUDED_ONLY), str(SCRIPT_HOST), "-lm"]
         done = subprocess.run(cmd, capture_output=True, text=True)
         assert done.returncode == 0, f"sanitized build of {name} failed:\n{done.stderr[-3000:]}"
         self[name] = (exe, read_model_description(str(folder / "modelDescription.xml")), folder)
@@ -278,6 +278,34 @@ def test_normal_run_with_state_serialization_and_reset(hosts, csv_dir, name, vid
     assert after_set == after_get        # a restored state continues bit for bit
     assert after_deser == after_get      # and a deserialized one too
     assert rows[36:39] == rows[1:4]      # after fmi2Reset: the first run again
+
+
+@pytest.mark.parametrize("name,vid", VARIANT_CASES, ids=VARIANT_IDS)
+def test_model_exchange_run_with_events_state_and_refusals(hosts, csv_dir, name, vid):
+    """Model Exchange (fmi2_me.c) under the sanitizers: explicit Euler through the time events (the
+    Controller's samples, the Road's corners, the Actuator's levels), inputs changed, FMU state
+    get/set/serialize in continuous-time mode, then refused calls (states in event mode, derivatives
+    before the model is set up, a co-simulation step) each followed by fmi2Reset."""
+    exe, md, _ = hosts[name]
+    params = _variant(name, vid)
+    first, second = INPUTS.get(name, ({}, {}))
+    nx = f"nx={len(md.derivatives)}"
+    s = Script(md, csv_dir).add("instme", "log=1", "setup=0").set(params).add("enter").set(first).add("exit")
+    s.add("newds", "cont", nx, "nominals", "states", "ders", "inds").watch()
+    s.add("row", "euler=40,0.0003").set(second).add("euler=40,0.0003").set(first)
+    s.add("sget", "euler=5,0.0003", "sset", "euler=5,0.0003", "ser", "deser", "sset", "euler=5,0.0003", "sfree")
+    s.add("event", "newds", "cont", "euler=3,0.0003", "term", "free")
+    s.add("instme", "setup=0").set(params).add("enter", nx, "ders!", "reset", "setup=0").set(params)
+    s.add("enter").set(first).add("exit", "cont!", "reset", "setup=0").set(params).add("enter").set(first)
+    s.add("exit", "newds", "cont", "newds!", "reset", "free", "inst", "setup=0").set(params).add("enter").set(first)
+    s.add("exit", "time=0.1!", "free")
+    rows, _ = _run(exe, md, s.commands)
+    assert len(rows) == 1 + 40 + 40 + 5 + 5 + 5 + 3
+    values = [[float(x) for x in r] for r in rows]
+    assert all(math.isfinite(x) for r in values for x in r)
+    after_get, after_set, after_deser = rows[81:86], rows[86:91], rows[91:96]
+    assert after_set == after_get        # a restored state continues bit for bit
+    assert after_deser == after_get
 
 
 INPUT_VALUE_CASES = [(n, v, x) for n, v in INPUT_CASES for x in ("nan", "inf", "-inf")]
@@ -612,7 +640,8 @@ def foreign_host(hosts, gcc, tmp_path_factory):
         src = folder / "sources"
         lib = root / f"{name}.so"
         done = subprocess.run([gcc, *SANITIZE_FLAGS, "-shared", "-fPIC", "-Wl,-Bsymbolic", f"-I{src}", "-o", str(lib),
-                               *sorted(str(p) for p in src.glob("*.c")), "-lm"], capture_output=True, text=True)
+                               *sorted(str(p) for p in src.glob("*.c") if p.name not in INCLUDED_ONLY), "-lm"],
+                              capture_output=True, text=True)
         assert done.returncode == 0, done.stderr[-3000:]
         libraries[name] = (lib, md.guid)
     (root / "foreign.c").write_text(FOREIGN_HOST, encoding="utf-8")
