@@ -1,8 +1,9 @@
-/* fmi3_cs.c: the FMI 3.0 co-simulation layer of every native mrcosim FMU, a thin translator over the
- * FMI 2.0 layer (fmi2/fmi2_cs.c).
+/* fmi3_cs.c: the FMI 3.0 layer of every native mrcosim FMU (co-simulation here, Model Exchange in
+ * fmi3_me.c, included at the end), a thin translator over the FMI 2.0 layer (fmi2/fmi2_cs.c with
+ * fmi2/fmi2_me.c).
  *
- * One instance core for both versions: this file includes fmi2_cs.c with its fmi2* entry points
- * left unexported (below), so an FMI 3.0 binary exports only
+ * One instance core for both versions and both interfaces: this file includes fmi2_cs.c with its
+ * fmi2* entry points left unexported (below), so an FMI 3.0 binary exports only
  * fmi3* symbols and every FMI 3.0 call runs the FMI 2.0 layer's code: the same state machine,
  * value-reference and type checks, model hooks, FMU state and serialized form. The model code
  * (fmus/<Name>/model.c) is compiled unchanged. What is translated here:
@@ -15,12 +16,14 @@
  *   String the String; the spec has no other type, so a value reference passed for Float32, Int8..
  *   UInt64 or Binary is refused as the core refuses a wrong type;
  * - the independent variable "time" (FMI 3.0 requires one): value reference MODEL_N_VARIABLES,
- *   read as the instance's time, never set;
- * - fmi3EnterInitializationMode = fmi2SetupExperiment + fmi2EnterInitializationMode; fmi3DoStep =
- *   fmi2DoStep with eventHandlingNeeded, terminateSimulation and earlyReturn false and
+ *   read as the instance's time (Model Exchange: the time fmi3SetTime set), never set;
+ * - fmi3InstantiateCoSimulation / fmi3InstantiateModelExchange = fmi2Instantiate with fmi2CoSimulation /
+ *   fmi2ModelExchange; fmi3EnterInitializationMode = fmi2SetupExperiment + fmi2EnterInitializationMode;
+ *   fmi3DoStep = fmi2DoStep with eventHandlingNeeded, terminateSimulation and earlyReturn false and
  *   lastSuccessfulTime from the core;
- * - what the modelDescription does not declare (Model Exchange, scheduled execution, event mode,
- *   clocks, configuration mode, derivatives, variable dependencies) is refused with a message.
+ * - what the modelDescription does not declare (scheduled execution, event mode in co-simulation,
+ *   clocks, configuration mode, directional derivatives, variable dependencies) is refused with a
+ *   message.
  */
 #include <stdlib.h>
 
@@ -41,6 +44,7 @@
 
 typedef struct {
     Instance *inner;                  /* the FMI 2.0 core (fmi2_cs.c) */
+    int model_exchange;               /* made by fmi3InstantiateModelExchange (the core knows it too) */
     fmi3InstanceEnvironment environment;
     fmi3LogMessageCallback log_message;
 } Instance3;
@@ -54,17 +58,21 @@ static const char *const RENAMED[][2] = {
     {"fmi2GetReal", "fmi3GetFloat64"}, {"fmi2SetReal", "fmi3SetFloat64"},
     {"fmi2GetInteger", "fmi3GetInt32"}, {"fmi2SetInteger", "fmi3SetInt32"},
     {"fmi2Instantiate", "fmi3InstantiateCoSimulation"}, {"fmi2SetupExperiment", "fmi3EnterInitializationMode"},
+    {"fmi2CoSimulation", "fmi3InstantiateCoSimulation"}, {"fmi2ModelExchange", "fmi3InstantiateModelExchange"},
+    {"fmi2NewDiscreteStates", "fmi3UpdateDiscreteStates"}, {"fmi2GetDerivatives", "fmi3GetContinuousStateDerivatives"},
     {"fmi2GetFMUstate", "fmi3GetFMUState"}, {"fmi2SetFMUstate", "fmi3SetFMUState"},
     {"fmi2FreeFMUstate", "fmi3FreeFMUState"}, {"fmi2SerializedFMUstateSize", "fmi3SerializedFMUStateSize"},
     {"fmi2SerializeFMUstate", "fmi3SerializeFMUState"}, {"fmi2DeSerializeFMUstate", "fmi3DeserializeFMUState"},
 };
 
-static size_t rename_fmi2(const char *p, char *out, size_t room) {
+static size_t rename_fmi2(const char *p, char *out, size_t room, int model_exchange) {
     size_t n = 4;
     while (p[n] && ((p[n] >= 'A' && p[n] <= 'Z') || (p[n] >= 'a' && p[n] <= 'z'))) n++;
     const char *name = NULL;
     for (size_t i = 0; i < sizeof RENAMED / sizeof RENAMED[0]; i++)
         if (strlen(RENAMED[i][0]) == n && strncmp(p, RENAMED[i][0], n) == 0) name = RENAMED[i][1];
+    if (model_exchange && n == strlen("fmi2Instantiate") && strncmp(p, "fmi2Instantiate", n) == 0)
+        name = "fmi3InstantiateModelExchange";
     char fallback[64];
     if (!name) {
         snprintf(fallback, sizeof fallback, "fmi3%.*s", (int)(n - 4), p + 4);
@@ -89,7 +97,7 @@ static void relay(fmi2ComponentEnvironment environment, fmi2String name, fmi2Sta
     size_t k = 0;
     for (const char *p = text; *p && k + 1 < sizeof out;) {
         if (strncmp(p, "fmi2", 4) == 0 && p[4] >= 'A' && p[4] <= 'Z') {
-            size_t packed = rename_fmi2(p, out + k, sizeof out - k);
+            size_t packed = rename_fmi2(p, out + k, sizeof out - k, w->model_exchange);
             p += packed & 0xFFFF;
             k += packed >> 16;
         } else {
@@ -163,6 +171,32 @@ static void log_plain(fmi3InstanceEnvironment environment, fmi3LogMessageCallbac
     log_message(environment, fmi3Error, "logStatusError", message);
 }
 
+/* The FMI 3.0 wrapper around an FMI 2.0 core instance of type (fmi2CoSimulation or fmi2ModelExchange). */
+static fmi3Instance instantiate(fmi2Type type, const char *fn, fmi3String instanceName, fmi3String instantiationToken,
+                                fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
+                                fmi3InstanceEnvironment instanceEnvironment, fmi3LogMessageCallback logMessage) {
+    Instance3 *w = calloc(1, sizeof *w);
+    if (!w) {
+        char text[128];
+        snprintf(text, sizeof text, "%s: out of memory", fn);
+        log_plain(instanceEnvironment, logMessage, instanceName, text);
+        return NULL;
+    }
+    w->environment = instanceEnvironment;
+    w->log_message = logMessage;
+    w->model_exchange = type == fmi2ModelExchange;
+    /* The core copies these callbacks; componentEnvironment brings its messages back here. resourcePath
+     * is a native path in FMI 3.0 (a URI in 2.0): kept as given, the models read no resources. */
+    fmi2CallbackFunctions callbacks = {relay, c_calloc, free, NULL, w};
+    w->inner = fmi2Instantiate(instanceName, type, instantiationToken, resourcePath, &callbacks,
+                               visible ? fmi2True : fmi2False, loggingOn ? fmi2True : fmi2False);
+    if (!w->inner) {
+        free(w);
+        return NULL;
+    }
+    return w;
+}
+
 fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String instantiationToken,
                                          fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
                                          fmi3Boolean eventModeUsed, fmi3Boolean earlyReturnAllowed,
@@ -183,33 +217,8 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                   "(providesIntermediateUpdate is false)");
         return NULL;
     }
-    Instance3 *w = calloc(1, sizeof *w);
-    if (!w) {
-        log_plain(instanceEnvironment, logMessage, instanceName, "fmi3InstantiateCoSimulation: out of memory");
-        return NULL;
-    }
-    w->environment = instanceEnvironment;
-    w->log_message = logMessage;
-    /* The core copies these callbacks; componentEnvironment brings its messages back here. resourcePath
-     * is a native path in FMI 3.0 (a URI in 2.0): kept as given, the models read no resources. */
-    fmi2CallbackFunctions callbacks = {relay, c_calloc, free, NULL, w};
-    w->inner = fmi2Instantiate(instanceName, fmi2CoSimulation, instantiationToken, resourcePath, &callbacks,
-                               visible ? fmi2True : fmi2False, loggingOn ? fmi2True : fmi2False);
-    if (!w->inner) {
-        free(w);
-        return NULL;
-    }
-    return w;
-}
-
-fmi3Instance fmi3InstantiateModelExchange(fmi3String instanceName, fmi3String instantiationToken,
-                                          fmi3String resourcePath, fmi3Boolean visible, fmi3Boolean loggingOn,
-                                          fmi3InstanceEnvironment instanceEnvironment,
-                                          fmi3LogMessageCallback logMessage) {
-    (void)instantiationToken, (void)resourcePath, (void)visible, (void)loggingOn;
-    log_plain(instanceEnvironment, logMessage, instanceName, "fmi3InstantiateModelExchange: not supported: this "
-              "FMU is for co-simulation only");
-    return NULL;
+    return instantiate(fmi2CoSimulation, "fmi3InstantiateCoSimulation", instanceName, instantiationToken,
+                       resourcePath, visible, loggingOn, instanceEnvironment, logMessage);
 }
 
 fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3String instantiationToken,
@@ -222,7 +231,7 @@ fmi3Instance fmi3InstantiateScheduledExecution(fmi3String instanceName, fmi3Stri
     (void)instantiationToken, (void)resourcePath, (void)visible, (void)loggingOn, (void)clockUpdate;
     (void)lockPreemption, (void)unlockPreemption;
     log_plain(instanceEnvironment, logMessage, instanceName, "fmi3InstantiateScheduledExecution: not supported: "
-              "this FMU is for co-simulation only");
+              "this FMU is for co-simulation and Model Exchange only");
     return NULL;
 }
 
@@ -245,11 +254,6 @@ fmi3Status fmi3EnterInitializationMode(fmi3Instance instance, fmi3Boolean tolera
 fmi3Status fmi3ExitInitializationMode(fmi3Instance instance) {
     CORE(instance);
     return (fmi3Status)fmi2ExitInitializationMode(g);
-}
-
-fmi3Status fmi3EnterEventMode(fmi3Instance instance) {
-    CORE(instance);
-    return refuse(g, "fmi3EnterEventMode", "illegal call: this FMU has no event mode (hasEventMode is false)");
 }
 
 fmi3Status fmi3Terminate(fmi3Instance instance) {
@@ -499,69 +503,7 @@ fmi3Status fmi3SetShiftFraction(fmi3Instance instance, const fmi3ValueReference 
 }
 
 fmi3Status fmi3EvaluateDiscreteStates(fmi3Instance instance) {
-    NOT_DECLARED("fmi3EvaluateDiscreteStates", "this FMU has no clocks");
-}
-
-fmi3Status fmi3UpdateDiscreteStates(fmi3Instance instance, fmi3Boolean *discreteStatesNeedUpdate,
-                                    fmi3Boolean *terminateSimulation, fmi3Boolean *nominalsOfContinuousStatesChanged,
-                                    fmi3Boolean *valuesOfContinuousStatesChanged, fmi3Boolean *nextEventTimeDefined,
-                                    fmi3Float64 *nextEventTime) {
-    (void)discreteStatesNeedUpdate, (void)terminateSimulation, (void)nominalsOfContinuousStatesChanged;
-    (void)valuesOfContinuousStatesChanged, (void)nextEventTimeDefined, (void)nextEventTime;
-    NOT_DECLARED("fmi3UpdateDiscreteStates", "this FMU has no event mode (hasEventMode is false)");
-}
-
-fmi3Status fmi3EnterContinuousTimeMode(fmi3Instance instance) {
-    NOT_DECLARED("fmi3EnterContinuousTimeMode", "Model Exchange");
-}
-
-fmi3Status fmi3CompletedIntegratorStep(fmi3Instance instance, fmi3Boolean noSetFMUStatePriorToCurrentPoint,
-                                       fmi3Boolean *enterEventMode, fmi3Boolean *terminateSimulation) {
-    (void)noSetFMUStatePriorToCurrentPoint, (void)enterEventMode, (void)terminateSimulation;
-    NOT_DECLARED("fmi3CompletedIntegratorStep", "Model Exchange");
-}
-
-fmi3Status fmi3SetTime(fmi3Instance instance, fmi3Float64 time) {
-    (void)time;
-    NOT_DECLARED("fmi3SetTime", "Model Exchange");
-}
-
-fmi3Status fmi3SetContinuousStates(fmi3Instance instance, const fmi3Float64 continuousStates[],
-                                   size_t nContinuousStates) {
-    (void)continuousStates, (void)nContinuousStates;
-    NOT_DECLARED("fmi3SetContinuousStates", "Model Exchange");
-}
-
-fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance instance, fmi3Float64 derivatives[],
-                                             size_t nContinuousStates) {
-    (void)derivatives, (void)nContinuousStates;
-    NOT_DECLARED("fmi3GetContinuousStateDerivatives", "Model Exchange");
-}
-
-fmi3Status fmi3GetEventIndicators(fmi3Instance instance, fmi3Float64 eventIndicators[], size_t nEventIndicators) {
-    (void)eventIndicators, (void)nEventIndicators;
-    NOT_DECLARED("fmi3GetEventIndicators", "Model Exchange");
-}
-
-fmi3Status fmi3GetContinuousStates(fmi3Instance instance, fmi3Float64 continuousStates[], size_t nContinuousStates) {
-    (void)continuousStates, (void)nContinuousStates;
-    NOT_DECLARED("fmi3GetContinuousStates", "Model Exchange");
-}
-
-fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 nominals[],
-                                             size_t nContinuousStates) {
-    (void)nominals, (void)nContinuousStates;
-    NOT_DECLARED("fmi3GetNominalsOfContinuousStates", "Model Exchange");
-}
-
-fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
-    (void)nEventIndicators;
-    NOT_DECLARED("fmi3GetNumberOfEventIndicators", "Model Exchange");
-}
-
-fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
-    (void)nContinuousStates;
-    NOT_DECLARED("fmi3GetNumberOfContinuousStates", "Model Exchange");
+    NOT_DECLARED("fmi3EvaluateDiscreteStates", "this FMU has no clocks (providesEvaluateDiscreteStates is false)");
 }
 
 fmi3Status fmi3EnterStepMode(fmi3Instance instance) {
@@ -636,3 +578,7 @@ fmi3Status fmi3DoStep(fmi3Instance instance, fmi3Float64 currentCommunicationPoi
     *lastSuccessfulTime = g->last_successful_time;
     return status;
 }
+
+/* ------------------------------------------------------------------ Model Exchange */
+
+#include "fmi3_me.c"
