@@ -73,7 +73,7 @@ def test_fmi3_fmu_validates(native_fmi3_fmu_dir, name):
     assert validate_fmu(str(path)) == []
     md = read_model_description(str(path))
     assert md.fmiVersion == "3.0"
-    assert md.coSimulation is not None and md.modelExchange is None
+    assert md.coSimulation is not None and md.modelExchange is not None   # Model Exchange: tests/test_fmi3_me.py
     with zipfile.ZipFile(path) as zf:
         cs = ElementTree.fromstring(zf.read("modelDescription.xml")).find("CoSimulation")
     assert cs.get("canGetAndSetFMUState") == cs.get("canSerializeFMUState") == "true"
@@ -257,15 +257,15 @@ def test_fmi3_messages_name_fmi3_functions(unzipped):
     assert not any("fmi2" in e for e in errors), errors
 
 
-def test_fmi3_refuses_model_exchange_and_event_mode(unzipped):
-    from fmpy.fmi3 import FMU3Model
+def test_fmi3_refuses_scheduled_execution(unzipped):
+    from fmpy.fmi3 import FMU3ScheduledExecution
     md, directory = unzipped["3", "Actuator"]
-    model = FMU3Model(guid=md.guid, unzipDirectory=directory, modelIdentifier=md.coSimulation.modelIdentifier,
-                      instanceName="me")
+    model = FMU3ScheduledExecution(guid=md.guid, unzipDirectory=directory,
+                                   modelIdentifier=md.coSimulation.modelIdentifier, instanceName="se")
     messages = []
     with pytest.raises(Exception, match="Failed to instantiate"):
         model.instantiate(logMessage=lambda env, status, cat, msg: messages.append(msg.decode()))
-    assert any("co-simulation only" in m for m in messages)
+    assert any("fmi3InstantiateScheduledExecution: not supported" in m for m in messages), messages
 
 
 # ------------------------------------------------------------------ reference results (item 5)
