@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import math
 import os
-import shutil
 import subprocess
 import zipfile
 from ctypes import POINTER, byref, c_bool, c_double, c_int, c_size_t
@@ -37,11 +36,13 @@ from fmpy.fmi3 import FMU3Model, FMU3Slave
 from fmpy.util import read_csv, read_ref_opt_file
 from fmpy.validation import validate_fmu
 
-from fmu_harness import SPECS, cases, logging_callbacks, random_inputs, resolve
-from mrcosim import build, build_fmi3
+from fmu_harness import SPECS, Instance, cases, logging_callbacks, random_inputs, resolve
+from mrcosim import build
 from mrcosim.exchange import compliance
 from mrcosim.master.cosim import selector_choices
-from mrcosim.spec import NOMINAL_INPUTS, selector_code
+from mrcosim.spec import selector_code
+# sanitized_hosts: a fixture (over this module's ``unzipped``)
+from test_fmi3_native import SANITIZER_ENV, check_host_args, sanitized_hosts  # noqa: F401
 from test_native_fmus import road_csv  # noqa: F401 (a fixture used here)
 
 NAMES = sorted(SPECS)
@@ -155,12 +156,7 @@ class ModelExchange:
         x = np.ascontiguousarray(x, dtype=float)
         self.fmu.setContinuousStates(self._pointer(x), self.nx)
 
-    def close(self):
-        try:
-            self.fmu.terminate()
-        except Exception:
-            pass
-        self.fmu.freeInstance()
+    close = Instance.close   # terminate (whatever it answers), then free
 
 
 def _iterate(inst: ModelExchange) -> list[float]:
@@ -459,7 +455,7 @@ def test_a_co_simulation_instance_refuses_model_exchange_calls(unzipped, call):
         slave.freeInstance()
 
 
-def test_scheduled_execution_and_co_simulation_event_mode_are_refused(unzipped):
+def test_co_simulation_with_event_mode_is_refused(unzipped):
     md, directory = unzipped["3", "Actuator"]
     messages = []
     slave = FMU3Slave(guid=md.guid, unzipDirectory=directory, modelIdentifier=md.coSimulation.modelIdentifier,
@@ -471,55 +467,18 @@ def test_scheduled_execution_and_co_simulation_event_mode_are_refused(unzipped):
 
 # ------------------------------------------------------------------ sanitizers
 
-CHECK_HOST = build_fmi3.FMI3_DIR / "fmi3_check_host.c"
-SANITIZE = ("-std=c99", "-pedantic", "-Wall", "-Wextra", "-Werror", "-O1", "-g", "-fno-omit-frame-pointer",
-            "-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-ffp-contract=off")
-SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:halt_on_error=1",
-                 "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
-# In the default run: the Damper's variants with states (Bouc-Wen, the lag) and the Controller's time
-# events; the rest slow-marked.
-DEFAULT_SANITIZED = {("Damper", "bouc_wen+lag"), ("Damper", "tanh"), ("Controller", "fuzzy"), ("Vehicle", "default"),
-                     ("Road", "bump")}
+# In the default run: every kind of state and event once (the Damper's internal states and lag, the
+# Vehicle's output states, the Controller's samples, the bump's corners); the rest slow-marked.
+DEFAULT_SANITIZED = {("Damper", "bouc_wen+lag"), ("Controller", "fuzzy"), ("Vehicle", "default"), ("Road", "bump")}
 VARIANT_CASES = [pytest.param(n, label, p, id=f"{n}-{label}",
                               marks=() if (n, label) in DEFAULT_SANITIZED else pytest.mark.slow)
                  for n, label, p in CASES if not label.startswith("set:")]
 
 
-@pytest.fixture(scope="module")
-def sanitized_hosts(unzipped, tmp_path_factory):
-    """name -> fmi3_check_host.c and the FMU's FMI 3.0 sources in one executable under ASan/UBSan."""
-    cc = shutil.which("gcc") or shutil.which("cc")
-    if cc is None:
-        pytest.fail("no C compiler (gcc) for the sanitizer runs")
-    built = {}
-
-    def host(name: str) -> Path:
-        if name not in built:
-            _, directory = unzipped["3", name]
-            sources = Path(directory) / "sources"
-            description = ElementTree.parse(sources / "buildDescription.xml").getroot()
-            files = [f.get("name") for f in description.iter("SourceFile")]
-            exe = tmp_path_factory.mktemp(f"asan-me-{name}") / "check"
-            done = subprocess.run([cc, *SANITIZE, f"-I{sources}", "-o", str(exe), str(CHECK_HOST),
-                                   *(str(sources / f) for f in files), "-lm"], capture_output=True, text=True)
-            assert done.returncode == 0, done.stderr
-            built[name] = exe
-        return built[name]
-    return host
-
-
 @pytest.mark.parametrize("name,label,params", VARIANT_CASES)
 def test_fmi3_me_under_sanitizers(sanitized_hosts, unzipped, road_csv, name, label, params):
     md, _ = unzipped["3", name]
-    by_name = {v.name: v for v in md.modelVariables}
-    kind = {"Float64": "r", "Int32": "i", "String": "s"}
-    choices = selector_choices(md)
-    values = {k: selector_code(k, choices[k], v) if k in choices and isinstance(v, str) else v
-              for k, v in resolve(params, road_csv).items()}
-    args = ["--me", md.guid]
-    args += [f"p:{by_name[k].valueReference}:{kind[by_name[k].type]}:{v}" for k, v in values.items()]
-    args += [f"i:{by_name[k].valueReference}:{v!r}" for k, v in NOMINAL_INPUTS.get(name, {}).items()]
-    args += [f"o:{v.valueReference}" for v in md.modelVariables if v.causality == "output"]
+    args = ["--me", *check_host_args(md, name, resolve(params, road_csv))]
     done = subprocess.run([str(sanitized_hosts(name)), *args], capture_output=True, text=True, timeout=300,
                           env={**os.environ, **SANITIZER_ENV})
     findings = [w for w in ("AddressSanitizer", "LeakSanitizer", "runtime error:", "FAIL") if w in done.stderr]

@@ -304,7 +304,8 @@ VARIANT_CASES = [pytest.param(n, label, p, id=f"{n}-{label}", marks=() if n == "
 @pytest.fixture(scope="module")
 def sanitized_hosts(unzipped, tmp_path_factory):
     """name -> fmi3_check_host.c and the FMU's FMI 3.0 sources in one executable under ASan/UBSan
-    (compiled on first use: the default run compiles the Damper's only)."""
+    (compiled on first use: the default run compiles the Damper's only; tests/test_fmi3_me.py uses it
+    with its own ``unzipped``)."""
     import shutil
     cc = shutil.which("gcc") or shutil.which("cc")
     if cc is None:
@@ -326,20 +327,26 @@ def sanitized_hosts(unzipped, tmp_path_factory):
     return host
 
 
+def check_host_args(md, name: str, params: dict) -> list[str]:
+    """fmi3_check_host's arguments after the mode: the token, the parameters (a selector as its Int32
+    code), the FMU's nominal inputs and every output."""
+    from mrcosim.spec import NOMINAL_INPUTS
+    by_name = {v.name: v for v in md.modelVariables}
+    kind = {"Float64": "r", "Int32": "i", "String": "s"}
+    choices = selector_choices(md)
+    values = {k: selector_code(k, choices[k], v) if k in choices and isinstance(v, str) else v
+              for k, v in params.items()}
+    return [md.guid,
+            *(f"p:{by_name[k].valueReference}:{kind[by_name[k].type]}:{v}" for k, v in values.items()),
+            *(f"i:{by_name[k].valueReference}:{v!r}" for k, v in NOMINAL_INPUTS.get(name, {}).items()),
+            *(f"o:{v.valueReference}" for v in md.modelVariables if v.causality == "output")]
+
+
 @pytest.mark.parametrize("name,label,params", VARIANT_CASES)
 def test_fmi3_layer_under_sanitizers(sanitized_hosts, unzipped, road_csv, name, label, params):
     import os
-    from mrcosim.spec import NOMINAL_INPUTS
     md, _ = unzipped["3", name]
-    by_name = {v.name: v for v in md.modelVariables}
-    kind = {"Float64": "r", "Int32": "i", "String": "s"}
-    args = [md.guid]
-    choices = selector_choices(md)   # a selector travels as its Int32 code
-    values = {k: selector_code(k, choices[k], v) if k in choices and isinstance(v, str) else v
-              for k, v in resolve(params, road_csv).items()}
-    args += [f"p:{by_name[k].valueReference}:{kind[by_name[k].type]}:{v}" for k, v in values.items()]
-    args += [f"i:{by_name[k].valueReference}:{v!r}" for k, v in NOMINAL_INPUTS.get(name, {}).items()]
-    args += [f"o:{v.valueReference}" for v in md.modelVariables if v.causality == "output"]
+    args = check_host_args(md, name, resolve(params, road_csv))
     done = subprocess.run([str(sanitized_hosts(name)), *args], capture_output=True, text=True, timeout=120,
                           env={**os.environ, **SANITIZER_ENV})
     findings = [w for w in ("AddressSanitizer", "LeakSanitizer", "runtime error:") if w in done.stderr]

@@ -73,6 +73,19 @@ static void set_inputs(fmi3Instance inst, double scale) {
     }
 }
 
+/* Every output finite at t; the values into row (n_outputs of them) unless row is NULL. */
+static void read_outputs(fmi3Instance inst, double t, double *row) {
+    for (size_t k = 0; k < n_outputs; k++) {
+        double v = NAN;
+        expect("get output", fmi3GetFloat64(inst, &outputs[k].vr, 1, &v, 1), fmi3OK);
+        if (!isfinite(v)) {
+            fprintf(stderr, "FAIL output %u is not finite at t = %g\n", (unsigned)outputs[k].vr, t);
+            failures++;
+        }
+        if (row) row[k] = v;
+    }
+}
+
 static void steps(fmi3Instance inst, double *t, int n) {
     for (int s = 0; s < n; s++) {
         set_inputs(inst, 1.0 + 0.01 * s);
@@ -80,14 +93,7 @@ static void steps(fmi3Instance inst, double *t, int n) {
         fmi3Float64 last;
         expect("fmi3DoStep", fmi3DoStep(inst, *t, 1e-3, fmi3True, &event, &terminate, &early, &last), fmi3OK);
         *t += 1e-3;
-        for (size_t k = 0; k < n_outputs; k++) {
-            double v;
-            expect("get output", fmi3GetFloat64(inst, &outputs[k].vr, 1, &v, 1), fmi3OK);
-            if (!isfinite(v)) {
-                fprintf(stderr, "FAIL output %u is not finite\n", (unsigned)outputs[k].vr);
-                failures++;
-            }
-        }
+        read_outputs(inst, *t, NULL);
     }
 }
 
@@ -102,6 +108,21 @@ static void initialize(fmi3Instance inst) {
 static fmi3Instance instantiate(const char *token) {
     return fmi3InstantiateCoSimulation("check", token, "", fmi3False, fmi3True, fmi3False, fmi3False, NULL, 0, NULL,
                                        logger, NULL);
+}
+
+/* A wrong token refused, then an instance with debug logging on (NULL: the run cannot go on). */
+static fmi3Instance first_instance(fmi3Instance (*make)(const char *), const char *token) {
+    if (make("{not-this-token}") != NULL) {
+        fprintf(stderr, "FAIL a wrong instantiation token was accepted\n");
+        failures++;
+    }
+    fmi3Instance inst = make(token);
+    if (!inst) {
+        fprintf(stderr, "FAIL the instantiation with the right token returned NULL\n");
+        return NULL;
+    }
+    expect("fmi3SetDebugLogging", fmi3SetDebugLogging(inst, fmi3True, 0, NULL), fmi3OK);
+    return inst;
 }
 
 /* ------------------------------------------------------------------ Model Exchange */
@@ -171,29 +192,14 @@ static void me_steps(fmi3Instance inst, double *t, double *next_event, int n, do
             *next_event = update_discrete(inst);
             expect("fmi3EnterContinuousTimeMode", fmi3EnterContinuousTimeMode(inst), fmi3OK);
         }
-        for (size_t k = 0; k < n_outputs; k++) {
-            double v = NAN;
-            expect("get output", fmi3GetFloat64(inst, &outputs[k].vr, 1, &v, 1), fmi3OK);
-            if (!isfinite(v)) {
-                fprintf(stderr, "FAIL output %u is not finite at t = %g\n", (unsigned)outputs[k].vr, *t);
-                failures++;
-            }
-            if (record && (size_t)s * n_outputs + k < MAX_RECORD) record[(size_t)s * n_outputs + k] = v;
-        }
+        read_outputs(inst, *t, record && ((size_t)s + 1) * n_outputs <= MAX_RECORD ? record + (size_t)s * n_outputs
+                                                                                : NULL);
     }
 }
 
 static int model_exchange(const char *token) {
-    if (instantiate_me("{not-this-token}") != NULL) {
-        fprintf(stderr, "FAIL a wrong instantiation token was accepted\n");
-        failures++;
-    }
-    fmi3Instance inst = instantiate_me(token);
-    if (!inst) {
-        fprintf(stderr, "FAIL fmi3InstantiateModelExchange returned NULL\n");
-        return 1;
-    }
-    expect("fmi3SetDebugLogging", fmi3SetDebugLogging(inst, fmi3True, 0, NULL), fmi3OK);
+    fmi3Instance inst = first_instance(instantiate_me, token);
+    if (!inst) return 1;
     double t = 0.0, next = INFINITY;
     initialize_me(inst, &next);
     me_steps(inst, &t, &next, 300, NULL);
@@ -286,17 +292,8 @@ int main(int argc, char **argv) {
     }
     if (me) return model_exchange(token);
 
-    if (instantiate("{not-this-token}") != NULL) {
-        fprintf(stderr, "FAIL a wrong instantiation token was accepted\n");
-        failures++;
-    }
-
-    fmi3Instance inst = instantiate(token);
-    if (!inst) {
-        fprintf(stderr, "FAIL fmi3InstantiateCoSimulation returned NULL\n");
-        return 1;
-    }
-    expect("fmi3SetDebugLogging", fmi3SetDebugLogging(inst, fmi3True, 0, NULL), fmi3OK);
+    fmi3Instance inst = first_instance(instantiate, token);
+    if (!inst) return 1;
     initialize(inst);
     double t = 0.0;
     steps(inst, &t, 30);

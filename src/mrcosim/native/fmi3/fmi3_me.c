@@ -145,18 +145,20 @@ fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance instance, fmi3Float64 
     return (fmi3Status)fmi2GetNominalsOfContinuousStates(g, nominals, nContinuousStates);
 }
 
-fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
-    static const char fn[] = "fmi3GetNumberOfContinuousStates";
+/* A count of the spec's (model_vars.h) into *out, named what in the message for a null pointer. */
+static fmi3Status model_count(fmi3Instance instance, const char *fn, size_t *out, size_t value, const char *what) {
     ME_CALL(instance, fn, ME_STATES);
-    if (!nContinuousStates) return null_argument(g, fn, "nContinuousStates");
-    *nContinuousStates = MODEL_N_CONTINUOUS_STATES;
+    if (!out) return null_argument(g, fn, what);
+    *out = value;
     return fmi3OK;
 }
 
+fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance instance, size_t *nContinuousStates) {
+    return model_count(instance, "fmi3GetNumberOfContinuousStates", nContinuousStates, MODEL_N_CONTINUOUS_STATES,
+                       "nContinuousStates");
+}
+
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance instance, size_t *nEventIndicators) {
-    static const char fn[] = "fmi3GetNumberOfEventIndicators";
-    ME_CALL(instance, fn, ME_STATES);
-    if (!nEventIndicators) return null_argument(g, fn, "nEventIndicators");
-    *nEventIndicators = MODEL_N_EVENT_INDICATORS;
-    return fmi3OK;
+    return model_count(instance, "fmi3GetNumberOfEventIndicators", nEventIndicators, MODEL_N_EVENT_INDICATORS,
+                       "nEventIndicators");
 }
