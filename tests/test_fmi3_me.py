@@ -30,7 +30,7 @@ from xml.etree import ElementTree
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description, simulate_fmu
+from fmpy import read_model_description, simulate_fmu
 from fmpy.fmi2 import FMU2Model
 from fmpy.fmi3 import FMU3Model, FMU3Slave
 from fmpy.util import read_csv, read_ref_opt_file
@@ -41,8 +41,8 @@ from mrcosim import build
 from mrcosim.exchange import compliance
 from mrcosim.master.cosim import selector_choices
 from mrcosim.spec import selector_code
-# sanitized_hosts: a fixture (over this module's ``unzipped``)
-from test_fmi3_native import SANITIZER_ENV, check_host_args, sanitized_hosts  # noqa: F401
+# unzipped ((version, name) -> (model description, unzipped folder)) and sanitized_hosts: fixtures
+from test_fmi3_native import SANITIZER_ENV, check_host_args, sanitized_hosts, unzipped  # noqa: F401
 from test_native_fmus import road_csv  # noqa: F401 (a fixture used here)
 
 NAMES = sorted(SPECS)
@@ -50,19 +50,6 @@ CASES = cases()
 CASE_IDS = [f"{name}-{label}" for name, label, _ in CASES]
 FMUSIM = Path(__file__).resolve().parents[1].parent / "shared" / "hosts" / "fmusim"
 VERSIONS = ("2", "3")
-
-
-@pytest.fixture(scope="module")
-def unzipped(native_fmu_dir, native_fmi3_fmu_dir, tmp_path_factory):
-    """(version, name) -> (model description, unzipped folder) of the native archives."""
-    root = tmp_path_factory.mktemp("unzipped-me")
-    out = {}
-    for version, folder in (("2", native_fmu_dir), ("3", native_fmi3_fmu_dir)):
-        for name in NAMES:
-            path = folder / f"{name}.fmu"
-            out[version, name] = (read_model_description(str(path)),
-                                  extract(str(path), unzipdir=str(root / version / name)))
-    return out
 
 
 # ------------------------------------------------------------------ one ME instance of either version

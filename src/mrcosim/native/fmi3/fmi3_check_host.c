@@ -197,6 +197,16 @@ static void me_steps(fmi3Instance inst, double *t, double *next_event, int n, do
     }
 }
 
+/* From an FMU state set at (t, next event): the same 50 steps as those recorded in first, bit for bit. */
+static void same_steps_after(fmi3Instance inst, double t, double next, const double *first, const char *what) {
+    static double again[MAX_RECORD];
+    me_steps(inst, &t, &next, 50, again);
+    if (memcmp(first, again, sizeof again) != 0) {
+        fprintf(stderr, "FAIL the 50 steps after the %s FMU state differ from the first ones\n", what);
+        failures++;
+    }
+}
+
 static int model_exchange(const char *token) {
     fmi3Instance inst = first_instance(instantiate_me, token);
     if (!inst) return 1;
@@ -204,18 +214,13 @@ static int model_exchange(const char *token) {
     initialize_me(inst, &next);
     me_steps(inst, &t, &next, 300, NULL);
 
-    static double first[MAX_RECORD], again[MAX_RECORD], third[MAX_RECORD];
+    static double first[MAX_RECORD];
     fmi3FMUState state = NULL, copy = NULL;
     expect("fmi3GetFMUState", fmi3GetFMUState(inst, &state), fmi3OK);
     double t_state = t, next_state = next;
     me_steps(inst, &t, &next, 50, first);
     expect("fmi3SetFMUState", fmi3SetFMUState(inst, state), fmi3OK);
-    t = t_state, next = next_state;
-    me_steps(inst, &t, &next, 50, again);
-    if (memcmp(first, again, sizeof first) != 0) {
-        fprintf(stderr, "FAIL the 50 steps after the restored FMU state differ from the first ones\n");
-        failures++;
-    }
+    same_steps_after(inst, t_state, next_state, first, "restored");
     size_t size = 0;
     expect("fmi3SerializedFMUStateSize", fmi3SerializedFMUStateSize(inst, state, &size), fmi3OK);
     fmi3Byte *bytes = malloc(size ? size : 1);
@@ -224,12 +229,7 @@ static int model_exchange(const char *token) {
     expect("fmi3Reset", fmi3Reset(inst), fmi3OK);
     initialize_me(inst, &next);
     expect("fmi3SetFMUState (deserialized)", fmi3SetFMUState(inst, copy), fmi3OK);
-    t = t_state, next = next_state;
-    me_steps(inst, &t, &next, 50, third);
-    if (memcmp(first, third, sizeof first) != 0) {
-        fprintf(stderr, "FAIL the 50 steps after the deserialized FMU state differ from the first ones\n");
-        failures++;
-    }
+    same_steps_after(inst, t_state, next_state, first, "deserialized");
     free(bytes);
     expect("fmi3FreeFMUState", fmi3FreeFMUState(inst, &state), fmi3OK);
     expect("fmi3FreeFMUState (copy)", fmi3FreeFMUState(inst, &copy), fmi3OK);
