@@ -21,6 +21,7 @@ import pytest
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave
+from fmu_harness import _LOG, logging_callbacks
 
 from mrcosim.physics import damper as dm
 from mrcosim.physics import vehicle as vh
@@ -36,18 +37,22 @@ def _fmu(native_fmu_dir: Path, name: str) -> Path:
 
 
 class MEInstance:
-    """One Model Exchange instance through fmpy's FMU2Model, set up and in continuous-time mode.
-    Log messages are collected in ``messages``."""
+    """One Model Exchange instance through fmpy's FMU2Model, set up and in continuous-time mode;
+    ``errors()``: the error messages it logged (tests/fmu_harness.py's one logger)."""
+
+    count = 0
 
     def __init__(self, path: Path, unzip: Path, start: dict | None = None, interface: str = "me"):
         extract(str(path), unzipdir=str(unzip))
         self.md = read_model_description(str(path))
         self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.messages: list[str] = []
         cls = FMU2Model if interface == "me" else FMU2Slave
         identifier = (self.md.modelExchange if interface == "me" else self.md.coSimulation).modelIdentifier
-        self.fmu = cls(guid=self.md.guid, unzipDirectory=str(unzip), modelIdentifier=identifier, instanceName="me")
-        self.fmu.instantiate(loggingOn=False, callbacks=None)
+        MEInstance.count += 1
+        self.name = f"me_{interface}_{MEInstance.count}"
+        self.fmu = cls(guid=self.md.guid, unzipDirectory=str(unzip), modelIdentifier=identifier, instanceName=self.name)
+        self._callbacks = logging_callbacks()
+        self.fmu.instantiate(loggingOn=False, callbacks=self._callbacks)
         self.fmu.setupExperiment(startTime=0.0)
         self.fmu.enterInitializationMode()
         for key, value in (start or {}).items():
@@ -79,6 +84,9 @@ class MEInstance:
 
     def get(self, *names) -> list[float]:
         return self.fmu.getReal([self.vr[k] for k in names])
+
+    def errors(self) -> list[str]:
+        return [text for who, status, _, text in _LOG if who == self.name and status >= 3]
 
     def close(self):
         self.fmu.freeInstance()
@@ -328,62 +336,54 @@ def test_controller_samples_as_cosimulation(native_fmu_dir):
 
 # ------------------------------------------------------------------ the state machine
 
-def _refused(call, *args) -> None:
-    with pytest.raises(FMICallException) as info:
-        call(*args)
-    assert "error" in str(info.value) or "3" in str(info.value)
+def _restart(fmu, until: str) -> None:
+    """fmi2Reset, then the ME sequence up to ``until``: init, event or cont."""
+    fmu.reset()
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    if until == "init":
+        return
+    fmu.exitInitializationMode()
+    if until == "event":
+        return
+    fmu.newDiscreteStates()
+    fmu.enterContinuousTimeMode()
 
 
 @pytest.mark.parametrize("name", NAMES)
-def test_model_exchange_illegal_calls_are_refused(me, native_fmu_dir, tmp_path, name):
+def test_model_exchange_illegal_calls_are_refused(me, name):
     inst = me(name)
-    fmu = inst.fmu
-    nx = inst.nx
+    fmu, nx = inst.fmu, inst.nx
     buf = (ctypes.c_double * max(nx, 1))()
-    # continuous-time mode: no event-mode calls, no co-simulation step
-    _refused(fmu.enterContinuousTimeMode)
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    _refused(fmu.getDerivatives, buf, nx)          # not set up yet: no derivatives
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()                    # -> event mode
-    _refused(fmu.setContinuousStates, buf, nx)      # only in continuous-time mode
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    _refused(fmu.completedIntegratorStep)           # event mode
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    fmu.newDiscreteStates()
-    fmu.enterContinuousTimeMode()
-    _refused(fmu.newDiscreteStates)                 # continuous-time mode
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    fmu.newDiscreteStates()
-    fmu.enterContinuousTimeMode()
     wrong = (ctypes.c_double * (nx + 1))()
-    _refused(fmu.getDerivatives, wrong, nx + 1)     # wrong nx
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    fmu.newDiscreteStates()
-    fmu.enterContinuousTimeMode()
-    _refused(fmu.setTime, float("nan"))
-    fmu.reset()
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.exitInitializationMode()
-    assert _raw(fmu, "fmi2DoStep", ctypes.c_double, ctypes.c_double, ctypes.c_int)(
-        fmu.component, 0.0, 1e-3, 1) == 3   # a co-simulation function
+    # (state to start from, call, arguments, what the message says)
+    cases = [
+        ("cont", fmu.enterContinuousTimeMode, (), "fmi2EnterContinuousTimeMode: illegal call sequence: not allowed "
+                                                  "in state continuousTimeMode (allowed in: eventMode)"),
+        ("cont", fmu.newDiscreteStates, (), "fmi2NewDiscreteStates: illegal call sequence: not allowed in state "
+                                            "continuousTimeMode"),
+        ("init", fmu.getDerivatives, (buf, nx), "fmi2GetDerivatives: the continuous states and derivatives exist "
+                                                "from fmi2ExitInitializationMode on"),
+        ("event", fmu.setContinuousStates, (buf, nx), "fmi2SetContinuousStates: illegal call sequence: not allowed "
+                                                      "in state eventMode (allowed in: continuousTimeMode)"),
+        ("event", fmu.completedIntegratorStep, (), "fmi2CompletedIntegratorStep: illegal call sequence"),
+        ("init", fmu.enterEventMode, (), "fmi2EnterEventMode: illegal call sequence: not allowed in state "
+                                         "initializationMode"),
+        ("cont", fmu.getDerivatives, (wrong, nx + 1), f"fmi2GetDerivatives: nx = {nx + 1}, but this FMU has {nx}"),
+        ("cont", fmu.setTime, (float("nan"),), "fmi2SetTime: time must be finite, got nan"),
+        ("event", _raw(fmu, "fmi2DoStep", ctypes.c_double, ctypes.c_double, ctypes.c_int),
+         (fmu.component, 0.0, 1e-3, 1), "fmi2DoStep: illegal call: not a function of Model Exchange"),
+    ]
+    for until, call, args, says in cases:
+        _restart(fmu, until)
+        before = len(inst.errors())
+        if call.__name__ == "fmi2DoStep":
+            assert call(*args) == 3
+        else:
+            with pytest.raises(FMICallException, match="error"):
+                call(*args)
+        new = inst.errors()[before:]
+        assert new and says in new[0], (says, new)
 
 
 def _raw(fmu, name, *argtypes):
@@ -398,6 +398,9 @@ def _raw(fmu, name, *argtypes):
 def test_cosimulation_instance_has_no_model_exchange_functions(me, name):
     inst = me(name, interface="cs")
     assert _raw(inst.fmu, "fmi2SetTime", ctypes.c_double)(inst.fmu.component, 0.0) == 3
+    assert "fmi2SetTime: illegal call: a Model Exchange function, and this instance was instantiated as " \
+           "fmi2CoSimulation" in inst.errors()[-1]
+    inst.fmu.reset()
     x = (ctypes.c_double * 4)()
     assert _raw(inst.fmu, "fmi2GetDerivatives", ctypes.c_void_p, ctypes.c_size_t)(
         inst.fmu.component, ctypes.cast(x, ctypes.c_void_p), len(SPECS[name].me.states)) == 3
@@ -410,3 +413,15 @@ def test_nonfinite_state_is_refused_naming_it(me, name):
     x[0] = float("inf")
     with pytest.raises(FMICallException):
         inst.set_states(x)
+    state = SPECS[name].me.states[0].name
+    assert f"fmi2SetContinuousStates: state '{state}' set to inf at t = 0 s" in inst.errors()[-1]
+
+
+@pytest.mark.parametrize("name", [c.name for c in COMPONENTS if c.by_causality("input")])
+def test_nonfinite_input_refuses_the_derivatives_naming_it(me, name):
+    inst = me(name)
+    first = SPECS[name].by_causality("input")[0].name
+    inst.set(**{first: float("nan")})
+    with pytest.raises(FMICallException):
+        inst.derivatives() if inst.nx else inst.fmu.enterEventMode() or inst.fmu.newDiscreteStates()
+    assert f"input '{first}' is nan at t = 0 s" in inst.errors()[-1]

@@ -284,8 +284,9 @@ def test_normal_run_with_state_serialization_and_reset(hosts, csv_dir, name, vid
 def test_model_exchange_run_with_events_state_and_refusals(hosts, csv_dir, name, vid):
     """Model Exchange (fmi2_me.c) under the sanitizers: explicit Euler through the time events (the
     Controller's samples, the Road's corners, the Actuator's levels), inputs changed, FMU state
-    get/set/serialize in continuous-time mode, then refused calls (states in event mode, derivatives
-    before the model is set up, a co-simulation step) each followed by fmi2Reset."""
+    get/set/serialize in continuous-time mode, then refused calls (derivatives before the model is set
+    up, states set in event mode, fmi2NewDiscreteStates in continuous-time mode, fmi2SetTime on a
+    co-simulation instance) each followed by fmi2Reset or fmi2FreeInstance."""
     exe, md, _ = hosts[name]
     params = _variant(name, vid)
     first, second = INPUTS.get(name, ({}, {}))
@@ -296,10 +297,13 @@ def test_model_exchange_run_with_events_state_and_refusals(hosts, csv_dir, name,
     s.add("sget", "euler=5,0.0003", "sset", "euler=5,0.0003", "ser", "deser", "sset", "euler=5,0.0003", "sfree")
     s.add("event", "newds", "cont", "euler=3,0.0003", "term", "free")
     s.add("instme", "setup=0").set(params).add("enter", nx, "ders!", "reset", "setup=0").set(params)
-    s.add("enter").set(first).add("exit", "cont!", "reset", "setup=0").set(params).add("enter").set(first)
+    s.add("enter").set(first).add("exit", "euler=1,0.0003!", "reset", "setup=0").set(params).add("enter").set(first)
     s.add("exit", "newds", "cont", "newds!", "reset", "free", "inst", "setup=0").set(params).add("enter").set(first)
     s.add("exit", "time=0.1!", "free")
     rows, _ = _run(exe, md, s.commands)
+    vectors = {r[0].split("=")[0]: r for r in rows if "=" in r[0]}   # nominals=..., states=..., ders=...
+    assert sorted(vectors) == ["ders", "nominals", "states"]
+    rows = [r for r in rows if "=" not in r[0]]
     assert len(rows) == 1 + 40 + 40 + 5 + 5 + 5 + 3
     values = [[float(x) for x in r] for r in rows]
     assert all(math.isfinite(x) for r in values for x in r)
