@@ -9,8 +9,8 @@ the modelDescription's Model Exchange part from mrcosim.build_fmi3).
   seeded perturbations of the states, every time event met and handled), FMI 3.0 gives the same
   states, derivatives, event indicators, outputs and event information (nextEventTime included) as
   FMI 2.0, bit for bit; fmpy's simulate_fmu through Model Exchange with its Euler solver gives the
-  same result for both versions, bit for bit; fmusim (``--interface-type me``) writes the same file
-  for both;
+  same result for both versions, bit for bit (and with CVode for the default variants); fmusim
+  (``--interface-type me``, Euler and CVODE) writes the same file for both;
 - FMI 3.0's Model Exchange state machine: illegal calls are refused with fmi3Error and a message
   naming the FMI 3.0 function (never an fmi2 name), also where FMI 3.0's table is stricter than
   FMI 2.0's (fmi3SetTime in eventMode);
@@ -283,25 +283,37 @@ def test_fmi3_me_equals_fmi2_me_along_a_trajectory(unzipped, road_csv, name, lab
     assert same
 
 
-def _me_simulation(path: Path, name: str, params: dict):
+def _me_simulation(path: Path, name: str, params: dict, solver: str = "Euler", stop: float = 1.0):
+    """fmpy's simulate_fmu through Model Exchange over the cross-check experiment (its inputs, its output
+    interval), to ``stop`` s at most: Euler at 0.2 ms or CVode at rtol 1e-6."""
     exp_dir = build.FMUS_DIR / name
     opts = read_ref_opt_file(str(exp_dir / f"{name}_ref.opt"))
     in_csv = exp_dir / f"{name}_in.csv"
-    return simulate_fmu(str(path), fmi_type="ModelExchange", solver="Euler", step_size=2e-4,
+    return simulate_fmu(str(path), fmi_type="ModelExchange", solver=solver,
+                        **({"step_size": 2e-4} if solver == "Euler" else {"relative_tolerance": 1e-6}),
                         output_interval=opts["StepSize"], start_time=opts["StartTime"],
-                        stop_time=min(opts["StopTime"], 1.0),
+                        stop_time=min(opts["StopTime"], stop),
                         input=read_csv(str(in_csv)) if in_csv.is_file() else None,
                         start_values=compliance.with_codes(read_model_description(str(path)), params))
+
+
+def _assert_same_columns(fmi2, fmi3):
+    assert fmi3.dtype.names == fmi2.dtype.names and len(fmi3) == len(fmi2) > 100
+    different = [n for n in fmi2.dtype.names if fmi3[n].tobytes() != fmi2[n].tobytes()]
+    assert different == []
 
 
 @pytest.mark.parametrize("name,label,params", CASES, ids=CASE_IDS)
 def test_fmi3_me_euler_simulation_equals_fmi2s(native_fmu_dir, native_fmi3_fmu_dir, road_csv, name, label, params):
     params = resolve(params, road_csv)
-    fmi2 = _me_simulation(native_fmu_dir / f"{name}.fmu", name, params)
-    fmi3 = _me_simulation(native_fmi3_fmu_dir / f"{name}.fmu", name, params)
-    assert fmi3.dtype.names == fmi2.dtype.names and len(fmi3) == len(fmi2) > 100
-    different = [n for n in fmi2.dtype.names if fmi3[n].tobytes() != fmi2[n].tobytes()]
-    assert different == []
+    _assert_same_columns(_me_simulation(native_fmu_dir / f"{name}.fmu", name, params),
+                         _me_simulation(native_fmi3_fmu_dir / f"{name}.fmu", name, params))
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fmi3_me_cvode_simulation_equals_fmi2s(native_fmu_dir, native_fmi3_fmu_dir, name):
+    _assert_same_columns(_me_simulation(native_fmu_dir / f"{name}.fmu", name, {}, "CVode", 2.0),
+                         _me_simulation(native_fmi3_fmu_dir / f"{name}.fmu", name, {}, "CVode", 2.0))
 
 
 @pytest.mark.skipif(not FMUSIM.is_file(), reason=f"fmusim not found at {FMUSIM} (../shared/hosts absent)")
