@@ -1,4 +1,6 @@
-"""Do the hosts here read FMI 3.0 arrays? The measurement behind leaving the quadratic coefficients scalar.
+"""What the hosts here take of FMI 3.0: arrays (fmpy, fmusim, OMSimulator) and Model Exchange (OMSimulator).
+
+Arrays: the measurement behind leaving the quadratic coefficients scalar.
 
 Issue 15 asks for FMI 3.0 arrays where the spec has vectors (the Damper's c0_0..2 etc.), "if the hosts
 here read them". This runs the Reference-FMUs' StateSpace (FMI 3.0, array parameters A, B, C, D, x0,
@@ -7,7 +9,12 @@ once with every <Dimension> made a fixed size (start="3", as our coefficients wo
 default and with D = 2 I (which doubles y when the array parameter is really set): a host reads arrays
 when both runs succeed and y moves as D says.
 
-    .venv/bin/python tools/fmi3_arrays.py      # needs ../shared/hosts (fmusim, omsimulator, reference-fmus)
+Model Exchange: OMSimulator integrates Model Exchange FMUs in a strongly coupled ("sc") system; this
+adds FMI 2.0 and FMI 3.0 ME FMUs (the Reference-FMUs' VanDerPol, and our Vehicle from FMU_DIR if
+given) to one and runs it for 1 s.
+
+    .venv/bin/python tools/fmi3_hosts.py [FMU_DIR2 FMU_DIR3]   # needs ../shared/hosts (fmusim, omsimulator,
+                                                               # reference-fmus); FMU_DIRn: our FMI n archives
 """
 from __future__ import annotations
 
@@ -40,6 +47,19 @@ _OMS = textwrap.dedent("""
         sys.exit("getReal of the array output y refused")
     print("Y", value)
 """ % STOP)
+
+
+_OMS_ME = textwrap.dedent("""
+    import sys
+    from OMSimulator import Capi as oms
+    oms.newModel("m"); oms.addSystem("m.root", 2)   # 2: oms_system_sc, Model Exchange under OMSimulator's solver
+    if oms.addSubModel("m.root.x", sys.argv[1]).value != 0:
+        sys.exit("addSubModel refused the FMU")
+    oms.setStopTime("m", 1.0); oms.instantiate("m")
+    if oms.initialize("m").value != 0 or oms.simulate("m").value != 0:
+        sys.exit("initialize or simulate failed")
+    print("OK")
+""")
 
 
 def fixed_size(src: Path, out: Path) -> Path:
@@ -80,10 +100,19 @@ def omsimulator_run(fmu: Path, d2: bool, work: Path) -> str:
                           text=True, timeout=120, cwd=work, env={"PYTHONPATH": str(HOSTS / "omsimulator")})
     line = [x for x in done.stdout.splitlines() if x.startswith("Y ")]
     if done.returncode != 0 or not line:
-        said = [x for x in (done.stderr + done.stdout).splitlines() if "error" in x.lower()]
-        return f"error: {(done.stderr.strip().splitlines() or ['?'])[-1]}; first FMU/host error: " \
-               f"{said[0].strip() if said else 'none'}"
+        said = [x.strip() for x in (done.stderr + done.stdout).splitlines() if x.lstrip().startswith("error:")]
+        return f"fails ({done.stderr.strip().splitlines()[-1] if done.stderr.strip() else 'no output'}); first " \
+               f"error: {said[0] if said else 'none'}"
     return line[0][2:]
+
+
+def omsimulator_me(fmu: Path, work: Path) -> str:
+    done = subprocess.run([sys.executable, "-c", _OMS_ME, str(fmu)], capture_output=True, text=True, timeout=120,
+                          cwd=work, env={"PYTHONPATH": str(HOSTS / "omsimulator")})
+    if done.returncode == 0 and "OK" in done.stdout:
+        return "runs"
+    said = [x.strip() for x in (done.stderr + done.stdout).splitlines() if x.lstrip().startswith("error:")]
+    return f"refused: {said[0] if said else done.stderr.strip()[-200:]}"
 
 
 def main() -> int:
@@ -99,6 +128,13 @@ def main() -> int:
                           ("OMSimulator", lambda f, d: omsimulator_run(f, d, work))):
             for label, fmu in variants.items():
                 print(f"| {host} | {label} | {run(fmu, False)} | {run(fmu, True)} |")
+        print()
+        print("| FMU | OMSimulator sc system (Model Exchange) |")
+        print("|---|---|")
+        fmus = [HOSTS / "reference-fmus" / v / "VanDerPol.fmu" for v in ("2.0", "3.0")]
+        fmus += [Path(d) / "Vehicle.fmu" for d in sys.argv[1:3]]
+        for fmu in fmus:
+            print(f"| {fmu} | {omsimulator_me(fmu, work)} |")
     return 0
 
 
