@@ -95,6 +95,8 @@ def step_overrides(args) -> list[str]:
     overrides = list(args.set or [])
     if getattr(args, "engine", None):
         overrides.append(f'experiment.engine="{args.engine}"')
+    if getattr(args, "interface", None):
+        overrides.append(f'experiment.interface="{args.interface}"')
     explicit_interval = any(item.split("=", 1)[0].strip() == "experiment.output_interval" for item in overrides)
     if args.stop_time is not None:
         overrides.append(f"experiment.stop_time={args.stop_time!r}")
@@ -171,6 +173,10 @@ def register(sub) -> None:
                    help="override experiment.engine: 'compiled' (default) runs the master's plan in C, "
                         "'master' the Python master (the readable reference), 'container' the same coupling "
                         "inside fmpy's container FMU; the same numbers (docs/convergence.md, section 8)")
+    p.add_argument("--interface", choices=("cs", "me"),
+                   help="override experiment.interface: every FMU as co-simulation ('cs', the default) or Model "
+                        "Exchange ('me': the master integrates them all with one solver, experiment.me_solver; "
+                        "per FMU: --set experiment.interfaces.NAME=me)")
     p.set_defaults(func=cmd_run)
     p = sub.add_parser("converge", help="KPI error of the master vs the monolithic reference, per step and coupling")
     p.add_argument("scenario", help="scenario TOML file (the quarter-car loop)")

@@ -129,26 +129,28 @@ from __future__ import annotations
 import difflib
 import math
 import shutil
-from ctypes import CFUNCTYPE, byref, c_double, c_int, c_size_t, c_uint, c_void_p, cast
+from ctypes import CFUNCTYPE, POINTER, byref, c_double, c_int, c_size_t, c_uint, c_void_p, cast
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from fmpy import read_model_description
 from fmpy.fmi1 import FMICallException
-from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, \
+from fmpy.fmi2 import FMU2Model, FMU2Slave, fmi2CallbackFunctions, fmi2EventInfo, fmi2CallbackLoggerTYPE, \
     fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
 from fmpy.fmi2 import calloc, free
-from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
+from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3Boolean, fmi3Float64
 
 from ..archive import ArchiveError, extract_temp
 from ..physics.limits import INT32_MAX, INT32_MIN
 from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
+from .me import MeError, MeSolver, MeSystem, Transfer, transfer_order
 from .ssp import SystemStructure
 
 _isfinite = math.isfinite
 STATUS = ["ok", "warning", "discard", "error", "fatal", "pending"]
 COUPLINGS = ("gauss-seidel", "jacobi", "jacobi-transfer", "sequential-transfer")
+INTERFACES = ("cs", "me")
 
 
 class CoSimulationError(RuntimeError):
@@ -193,6 +195,7 @@ class Slave:
     depends: dict = field(default_factory=dict)   # output vr -> vrs of the inputs it depends on directly
     logged: int = 0     # messages received so far (``messages`` keeps the last 50)
     choices: dict = field(default_factory=dict)   # selector -> names of codes 1, 2, ... (spec.SELECTOR_TYPE)
+    interface: str = "cs"   # "cs": co-simulation; "me": Model Exchange, integrated by the master (master/me.py)
 
     def load(self):
         """Read the model description of ``path``: an FMU file, or an FMU's unpacked folder."""
@@ -203,8 +206,13 @@ class Slave:
             self.md = read_model_description(str(self.path))
         except Exception as exc:  # fmpy raises bare Exceptions for unreadable archives
             raise ConfigurationError(f"component '{self.name}': cannot read {self.path}: {exc}") from None
-        if self.md.coSimulation is None:
-            raise ConfigurationError(f"component '{self.name}': {self.path} has no co-simulation interface")
+        if self.interface == "me" and self.md.modelExchange is None:
+            raise ConfigurationError(f"component '{self.name}': {self.path} has no Model Exchange interface "
+                                     f"(experiment.interfaces.{self.name} = \"me\"); it offers co-simulation only")
+        if self.interface == "cs" and self.md.coSimulation is None:
+            raise ConfigurationError(f"component '{self.name}': {self.path} has no co-simulation interface"
+                                     + (" (it offers Model Exchange: experiment.interfaces."
+                                        f"{self.name} = \"me\")" if self.md.modelExchange is not None else ""))
         if self.md.fmiVersion not in _INSTANCES:
             raise ConfigurationError(f"component '{self.name}': {self.path} is FMI {self.md.fmiVersion}; the master "
                                      f"runs FMI {' and '.join(_INSTANCES)} co-simulation FMUs")
@@ -471,7 +479,199 @@ class Fmi3Instance(Fmi2Instance):
                 (_TRUE3, byref(event), byref(terminate), byref(early), byref(last)), terminate)
 
 
+class _ModelExchange:
+    """The Model Exchange side of an instance (``Fmi2MeInstance``, ``Fmi3MeInstance``): the member
+    protocol of ``me.MeSystem`` over fmpy's ctypes function pointers, called with ctypes arguments
+    (``_untyped``), each status checked, the FMU's log in the error. Its doStep is the ME system's
+    ``advance`` (all ME FMUs of the run step together, once per communication step)."""
+    system: MeSystem | None = None
+    _names: dict = {}
+
+    def _me_setup(self, slave: Slave):
+        md = slave.md
+        self.name = slave.name
+        self.nx = int(md.numberOfContinuousStates)
+        self.nz = int(md.numberOfEventIndicators)
+        self._vr, self._value = (c_uint * 1)(), (c_double * 1)()
+        self._fns = None
+
+    def _fn(self, key: str):
+        if self._fns is None:
+            self._fns = {k: _untyped(self.handle, name) for k, name in self._names.items()}
+        return self._fns[key]
+
+    def _check(self, status: int, what: str, mark: int):
+        if status > 1:
+            time = self.system.time if self.system is not None else None
+            at = f" at t = {time:.9g} s" if time is not None and math.isfinite(time) else ""
+            name = STATUS[status] if 0 <= status < len(STATUS) else str(status)
+            raise MeError(f"FMU '{self.name}' {what}{at} returned {name}: {self.slave.messages_since(mark)}",
+                          self.name, time)
+
+    def _array_call(self, key: str, what: str, x: np.ndarray):
+        mark = self.slave.logged
+        self._check(self._fn(key)(self.component, x.ctypes.data_as(_DOUBLE_P), c_size_t(x.size)), what, mark)
+
+    def set_time(self, t: float):
+        mark = self.slave.logged
+        self._check(self._fn("set_time")(self.component, c_double(t)), "setTime", mark)
+
+    def set_states(self, x):
+        self._array_call("set_states", "setContinuousStates", np.ascontiguousarray(x))
+
+    def get_states(self, x):
+        self._array_call("get_states", "getContinuousStates", x)
+
+    def get_nominals(self, x):
+        self._array_call("get_nominals", "getNominalsOfContinuousStates", x)
+
+    def get_derivatives(self, dx):
+        self._array_call("get_derivatives", "getDerivatives", dx)
+
+    def get_event_indicators(self, z):
+        self._array_call("get_event_indicators", "getEventIndicators", z)
+
+    def enter_event_mode(self):
+        mark = self.slave.logged
+        self._check(self._fn("enter_event_mode")(self.component), "enterEventMode", mark)
+
+    def enter_continuous_time_mode(self):
+        mark = self.slave.logged
+        self._check(self._fn("enter_continuous_time_mode")(self.component), "enterContinuousTimeMode", mark)
+
+    def transfer_get(self, vr: int) -> float:
+        mark = self.slave.logged
+        self._vr[0] = vr
+        n = c_size_t(1)
+        self._check(self._fn("get_real")(self.component, self._vr, n, self._value, *self._counts), "getReal", mark)
+        return self._value[0]
+
+    def transfer_set(self, vr: int, value: float):
+        mark = self.slave.logged
+        self._vr[0] = vr
+        self._value[0] = value
+        self._check(self._fn("set_real")(self.component, self._vr, c_size_t(1), self._value, *self._counts),
+                    "setReal", mark)
+
+    # the master's view: a doStep advances the whole ME system; an input set re-resolves its connections
+    def doStep(self, t: float, h: float):
+        self._advance(None, c_double(t), c_double(h))
+
+    def setReal(self, vrs, values):
+        super().setReal(vrs, values)
+        if self.system is not None:
+            self.system.inputs_changed()
+
+    def _advance(self, component, t, h) -> int:
+        try:
+            self.system.advance(t.value, h.value)
+        except MeError as exc:
+            raise CoSimulationError(str(exc), exc.component or self.name, exc.time) from None
+        return 0
+
+    def raw_set(self, vrs, values) -> tuple:
+        fn, args = super().raw_set(vrs, values)
+
+        def set_and_resolve(*args):
+            status = fn(*args)
+            if status <= 1 and self.system is not None:
+                try:
+                    self.system.inputs_changed()
+                except MeError as exc:
+                    raise CoSimulationError(str(exc), exc.component or self.name, exc.time) from None
+            return status
+        return set_and_resolve, args
+
+    def raw_step(self) -> tuple:
+        return self._advance, self.component, (), None
+
+    def getFMUstate(self):
+        raise FMICallException(function="getFMUstate (Model Exchange in the master's ME system)", status=3)
+
+
+class Fmi2MeInstance(_ModelExchange, Fmi2Instance):
+    """One FMI 2.0 Model Exchange instance (fmpy's FMU2Model), the interface of ``Fmi2Instance`` plus the
+    member protocol of ``me.MeSystem``."""
+    _names = {"set_time": "fmi2SetTime", "set_states": "fmi2SetContinuousStates",
+              "get_states": "fmi2GetContinuousStates", "get_nominals": "fmi2GetNominalsOfContinuousStates",
+              "get_derivatives": "fmi2GetDerivatives", "get_event_indicators": "fmi2GetEventIndicators",
+              "enter_event_mode": "fmi2EnterEventMode", "enter_continuous_time_mode": "fmi2EnterContinuousTimeMode",
+              "new_discrete_states": "fmi2NewDiscreteStates", "completed": "fmi2CompletedIntegratorStep",
+              "get_real": "fmi2GetReal", "set_real": "fmi2SetReal"}
+    _counts = ()
+
+    def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
+        md = slave.md
+        self.handle = FMU2Model(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
+                                modelIdentifier=md.modelExchange.modelIdentifier, instanceName=slave.name)
+        self.slave = slave
+        self.component = None
+        self._me_setup(slave)
+        self._info = fmi2EventInfo()
+        self._enter, self._terminate = c_int(), c_int()
+
+    def update_discrete_states(self):
+        mark = self.slave.logged
+        info = self._info
+        self._check(self._fn("new_discrete_states")(self.component, byref(info)), "newDiscreteStates", mark)
+        return (bool(info.newDiscreteStatesNeeded), bool(info.terminateSimulation),
+                bool(info.valuesOfContinuousStatesChanged),
+                info.nextEventTime if info.nextEventTimeDefined else None)
+
+    def completed_integrator_step(self):
+        mark = self.slave.logged
+        self._check(self._fn("completed")(self.component, _TRUE, byref(self._enter), byref(self._terminate)),
+                    "completedIntegratorStep", mark)
+        return bool(self._enter.value), bool(self._terminate.value)
+
+
+class Fmi3MeInstance(_ModelExchange, Fmi3Instance):
+    """One FMI 3.0 Model Exchange instance (fmpy's FMU3Model), as ``Fmi2MeInstance``."""
+    _names = {"set_time": "fmi3SetTime", "set_states": "fmi3SetContinuousStates",
+              "get_states": "fmi3GetContinuousStates", "get_nominals": "fmi3GetNominalsOfContinuousStates",
+              "get_derivatives": "fmi3GetContinuousStateDerivatives", "get_event_indicators": "fmi3GetEventIndicators",
+              "enter_event_mode": "fmi3EnterEventMode", "enter_continuous_time_mode": "fmi3EnterContinuousTimeMode",
+              "update": "fmi3UpdateDiscreteStates", "completed": "fmi3CompletedIntegratorStep",
+              "get_real": "fmi3GetFloat64", "set_real": "fmi3SetFloat64"}
+
+    def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
+        md = slave.md
+        self.handle = FMU3Model(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
+                                modelIdentifier=md.modelExchange.modelIdentifier, instanceName=slave.name)
+        self.slave = slave
+        self.component = None
+        self._times = (0.0, None)
+        self._me_setup(slave)
+        self._counts = (c_size_t(1),)
+        self._flags = tuple(fmi3Boolean() for _ in range(5)) + (fmi3Float64(),)
+        self._enter, self._terminate = fmi3Boolean(), fmi3Boolean()
+
+    def instantiate(self, logging_on: bool):
+        slave = self.slave
+
+        def log(env, status, category, message):
+            slave.record_message(status, message.decode("utf-8", "replace") if message else "")
+        self.handle.instantiate(loggingOn=logging_on, logMessage=log)
+        self.component = c_void_p(self.handle.component)
+
+    def update_discrete_states(self):
+        mark = self.slave.logged
+        needs, terminate, nominals, values, defined, next_time = self._flags
+        self._check(self._fn("update")(self.component, *(byref(f) for f in self._flags)), "updateDiscreteStates",
+                    mark)
+        return bool(needs.value), bool(terminate.value), bool(values.value), \
+            (next_time.value if defined.value else None)
+
+    def completed_integrator_step(self):
+        mark = self.slave.logged
+        self._check(self._fn("completed")(self.component, _TRUE3, byref(self._enter), byref(self._terminate)),
+                    "completedIntegratorStep", mark)
+        return bool(self._enter.value), bool(self._terminate.value)
+
+
 _INSTANCES = {"2.0": Fmi2Instance, "3.0": Fmi3Instance}
+_ME_INSTANCES = {"2.0": Fmi2MeInstance, "3.0": Fmi3MeInstance}
+_DOUBLE_P = POINTER(c_double)
 
 
 class FmuTerminated(FMICallException):
@@ -481,7 +681,8 @@ class FmuTerminated(FMICallException):
 def fmu_instance(slave: Slave, unzipdir: str, guid: str | None = None) -> Fmi2Instance:
     """The interface to one instance of ``slave``'s FMU (version from its model description), not yet
     instantiated; ``guid``: instantiate with this GUID/instantiation token instead of the FMU's."""
-    return _INSTANCES[slave.md.fmiVersion](slave, unzipdir, guid)
+    table = _ME_INSTANCES if slave.interface == "me" else _INSTANCES
+    return table[slave.md.fmiVersion](slave, unzipdir, guid)
 _TERMINATED = 3   # a doStep whose FMU asks to terminate the simulation stops the run as an error would
 
 
@@ -612,7 +813,8 @@ class CoSimulation:
 
     def __init__(self, system: SystemStructure, fmus: dict[str, Path], parameters: dict[str, dict],
                  step: float, *, coupling: str = "gauss-seidel", step_multiples: dict[str, int] | None = None,
-                 start_time: float = 0.0, stop_time: float | None = None):
+                 start_time: float = 0.0, stop_time: float | None = None,
+                 interfaces: dict[str, str] | None = None, me_solver: MeSolver | None = None):
         if coupling not in COUPLINGS:
             raise ConfigurationError(f"coupling must be one of {', '.join(COUPLINGS)}, got {coupling!r}")
         if not (isinstance(step, (int, float)) and step > 0 and math.isfinite(step)):
@@ -622,6 +824,8 @@ class CoSimulation:
         self.parameters = parameters
         self.warnings: list[str] = []
         multiples = dict(step_multiples or {})
+        interfaces = dict(interfaces or {})
+        self.me_solver = me_solver or MeSolver()
         self.slaves: dict[str, Slave] = {}
         for comp in system.components:
             if comp.name not in fmus:
@@ -629,11 +833,27 @@ class CoSimulation:
             m = multiples.pop(comp.name, 1)
             if isinstance(m, bool) or not isinstance(m, int) or m < 1:
                 raise ConfigurationError(f"step multiple of '{comp.name}' must be an integer >= 1, got {m!r}")
-            slave = Slave(comp.name, Path(fmus[comp.name]), m)
+            interface = interfaces.pop(comp.name, "cs")
+            if interface not in INTERFACES:
+                raise ConfigurationError(f"interface of '{comp.name}' must be one of {', '.join(INTERFACES)}, "
+                                         f"got {interface!r}")
+            if interface == "me" and m != 1:
+                raise ConfigurationError(f"component '{comp.name}' is Model Exchange: the master integrates it at "
+                                         f"the communication step, step multiple 1, got {m}")
+            slave = Slave(comp.name, Path(fmus[comp.name]), m, interface=interface)
             slave.load()
             self.slaves[comp.name] = slave
         if multiples:
             raise ConfigurationError(f"step multiples given for unknown component(s) {sorted(multiples)}")
+        if interfaces:
+            raise ConfigurationError(f"interfaces given for unknown component(s) {sorted(interfaces)}")
+        self.me_names = [n for n, s in self.slaves.items() if s.interface == "me"]
+        if self.me_names and coupling not in ("jacobi", "gauss-seidel"):
+            raise ConfigurationError(f"coupling '{coupling}' reproduces another tool's co-simulation transfers; "
+                                     f"Model Exchange FMUs ({', '.join(self.me_names)}) run with 'jacobi' or "
+                                     f"'gauss-seidel'")
+        self.me_transfers: list[Transfer] = []
+        self.me_system: MeSystem | None = None
         unknown = sorted(set(parameters) - set(self.slaves))
         if unknown:
             raise ConfigurationError(f"parameters given for unknown component(s) {unknown}; "
@@ -644,6 +864,12 @@ class CoSimulation:
             inputs = {v.valueReference for v in slave.md.modelVariables if v.causality == "input"}
             slave.depends = {v.valueReference: ({slave.vr[i] for i in feed[v.name]} if v.name in feed else inputs)
                              for v in slave.md.modelVariables if v.causality == "output"}
+        if self.me_transfers:
+            try:
+                self.me_transfers = transfer_order(self.me_transfers,
+                                                   {n: self.slaves[n].depends for n in self.me_names})
+            except ValueError as exc:
+                raise ConfigurationError(str(exc)) from None
         self.order, self.loop_breaks = self._derive_order()
         # Gauss-Seidel steps FMUs without inputs (time-driven sources such as the road) last: they gain
         # nothing from stepping first, and their consumers need their values at the START of the step
@@ -686,6 +912,11 @@ class CoSimulation:
                 raise ConfigurationError(f"{what}: input {dst.name}.{inp.name} is already fed by "
                                          f"{connected_inputs[key]}")
             connected_inputs[key] = f"{src.name}.{out.name}"
+            if src.interface == "me" and dst.interface == "me":   # inside the ME system, at every evaluation
+                self.me_transfers.append(Transfer(src.name, out.valueReference, out.name, dst.name,
+                                                  inp.valueReference, inp.name, 1.0 if factor is None else float(factor),
+                                                  0.0 if offset is None else float(offset)))
+                continue
             link = grouped.setdefault((dst.name, src.name), Link(src, [], [], [], []))
             link.source_vrs.append(out.valueReference)
             link.dest_vrs.append(inp.valueReference)
@@ -766,6 +997,10 @@ class CoSimulation:
                 slave.instantiate(self.start_time, self.stop_time)
                 slave.set_values(self.parameters.get(name, {}), self.start_time)
                 slave.call("enterInitializationMode", self.start_time, slave.fmu.enterInitializationMode)
+            if self.me_names:   # the ME system's connections hold in initialization mode too
+                members = [self.slaves[n].fmu for n in self.order if n in self.me_names]
+                self.me_system = MeSystem(members, self.me_transfers, self.me_solver, self.step_size)
+                self._me(self.me_system.resolve)
             if self.coupling == "jacobi-transfer":
                 for _ in range(len(self.slaves)):
                     self._transfer_snapshot(initializing=True)
@@ -774,11 +1009,21 @@ class CoSimulation:
             for name in self.order:
                 slave = self.slaves[name]
                 slave.call("exitInitializationMode", self.start_time, slave.fmu.exitInitializationMode)
+            if self.me_system is not None:
+                self._me(lambda: self.me_system.start(self.start_time))
+                for member in self.me_system.members:
+                    member.system = self.me_system
             self._bound = [_bind(phase, self) for phase in self.schedule().phases]
             self._propagated_at = -1
         except Exception:
             self.terminate()
             raise
+
+    def _me(self, fn):
+        try:
+            return fn()
+        except MeError as exc:
+            raise CoSimulationError(str(exc), exc.component, exc.time) from None
 
     def schedule(self) -> "Schedule":
         """The FMI calls of every macro step, planned once (module docstring, "The plan")."""
@@ -889,6 +1134,7 @@ class CoSimulation:
 
     def terminate(self):
         self._bound = None
+        self.me_system = None
         for slave in self.slaves.values():
             slave.free()
 
@@ -924,7 +1170,9 @@ class Call:
     def blocks(self, other: "Call") -> bool:
         """Whether the order of self and other (a getReal and a setReal/doStep) matters."""
         if self.slave is not other.slave:
-            return False
+            # members of the one ME system: a doStep steps them all, a setReal re-resolves their connections
+            return self.slave.interface == other.slave.interface == "me" and \
+                (self.kind != other.kind or self.kind == "doStep")
         if "doStep" in (self.kind, other.kind):
             return True
         if self.kind == other.kind:
@@ -1083,11 +1331,23 @@ def _drop_redundant(segments: tuple[list, list, list]) -> None:
                         if vr in deps:
                             known.pop((sid, out), None)
                 call.inputs = keep
+                if keep and call.slave.interface == "me":
+                    _forget_me_outputs(known, segments)
             else:
                 for out in call.slave.depends:
                     known.pop((sid, out), None)
+                if call.slave.interface == "me":
+                    _forget_me_outputs(known, segments)
             if not (call.slots or call.inputs or call.kind == "doStep"):
                 seg.remove(call)
+
+
+def _forget_me_outputs(known: dict, segments) -> None:
+    """A doStep or input of one ME FMU changes the outputs of every FMU of the ME system."""
+    members = {id(c.slave): c.slave for seg in segments for c in seg if c.slave.interface == "me"}
+    for sid, slave in members.items():
+        for out in slave.depends:
+            known.pop((sid, out), None)
 
 
 def _merge(seg: list) -> bool:

@@ -33,6 +33,7 @@ from ..build import DEFAULT_OUT, all_specs, build_all
 from ..spec import codes_text, selector_name
 from .cosim import ConfigurationError, CoSimulation, CoSimulationError, Recorder, integer_range, run_loop, value_kind
 from .engines import ContainerRun
+from .me import MeSolver
 from .bindings import beneath, parameter_bindings
 from .plausibility import checked_recorder
 from .scenario import SET_MARKER, Scenario, Value, load_scenario
@@ -238,15 +239,28 @@ def prepare(scenario: Scenario, fmu_dir=None):
             raise ConfigurationError(f"{scenario.path}: record: unknown component '{comp}' in '{comp}.{var}'")
     plans = []
     exp = scenario.experiment
+    names = [c.name for c in system.components]
+    unknown = sorted(set(exp.interfaces) - set(names))
+    if unknown:
+        raise ConfigurationError(f"{scenario.path}: experiment.interfaces: unknown component(s) {unknown}; "
+                                 f"components: {names}")
+    interfaces = exp.interface_of(names)
+    solver = MeSolver(exp.me_solver, exp.me_substeps, exp.me_tolerance)
     for case in scenario.cases:
         for seed in (exp.seeds or (None,)):
             params = beneath(bound, case.parameters, variant_keys)
             if seed is not None:
                 params.setdefault("Road", {})["seed"] = Value(seed, None, "experiment.seeds")
             cosim = CoSimulation(system, paths, {}, exp.step, coupling=exp.coupling,
-                                 step_multiples=exp.step_multiples, stop_time=exp.stop_time)
+                                 step_multiples=exp.step_multiples, stop_time=exp.stop_time,
+                                 interfaces=interfaces, me_solver=solver)
             cosim.parameters = resolve_parameters(cosim, params, case.name)
-            if exp.engine == "compiled":   # run_loop executes the plan in C (master/cengine.py)
+            if cosim.me_names and exp.engine == "container":
+                raise ConfigurationError(f"{scenario.path}: experiment.engine: the container engine runs "
+                                         f"co-simulation FMUs only; {', '.join(cosim.me_names)} are Model Exchange "
+                                         f"(experiment.interface): use engine \"master\"")
+            if exp.engine == "compiled" and not cosim.me_names:   # run_loop executes the plan in C (cengine.py);
+                # an ME system is integrated in Python (master/me.py): those runs take the Python master
                 from .cengine import run_compiled
                 cosim.compiled = run_compiled
             if exp.engine == "container":   # the same run inside fmpy's container FMU (master/engines.py)

@@ -24,6 +24,14 @@ component, the experiment and one or more cases::
                                   # inside fmpy's container FMU (master/engines.py); all give the same numbers
     [experiment.step_multiples]   # optional multi-rate: FMU -> integer multiple of step
     Controller = 1
+    interface = "cs"              # default interface of every FMU: "cs" co-simulation, "me" Model Exchange
+                                  # (the master integrates all ME FMUs with one solver: master/me.py; the
+                                  # Python master runs them, whatever experiment.engine says)
+    me_solver = "rk4"             # ME only: "rk4" (default), "euler" (fixed sub-steps) or "cvode" (variable)
+    me_substeps = 1               # rk4/euler: sub-steps per communication step (default 1)
+    me_tolerance = 1e-8           # cvode: relative tolerance (default 1e-8)
+    [experiment.interfaces]       # optional per FMU, over experiment.interface
+    Vehicle = "me"
 
     [components.Damper]           # applies to every case
     parameter_set = "damper-tanh-reading-a"      # models/*.toml
@@ -65,7 +73,10 @@ SCENARIO_KEYS = {"scenario", "experiment", "components", "cases", "record", "com
 COMPARISON_KEYS = {"baseline", "source", "reference"}
 HEAD_KEYS = {"name", "description", "provenance", "system"}
 EXPERIMENT_KEYS = {"stop_time", "step", "output_interval", "warmup", "coupling", "seeds", "step_multiples",
-                   "check_plausibility", "engine"}
+                   "check_plausibility", "engine", "interface", "interfaces", "me_solver", "me_substeps",
+                   "me_tolerance"}
+INTERFACES = ("cs", "me")   # see master/cosim.py
+ME_SOLVERS = ("rk4", "euler", "cvode")   # see master/me.py
 COMPONENT_KEYS = {"parameter_set", "parameters"}
 CASE_KEYS = {"name", "description", "components"}
 COUPLINGS = ("gauss-seidel", "jacobi", "jacobi-transfer", "sequential-transfer")  # see master/cosim.py
@@ -119,6 +130,15 @@ class Experiment:
     step_multiples: dict[str, int]
     check_plausibility: bool = True
     engine: str = "compiled"
+    interface: str = "cs"
+    interfaces: dict[str, str] = field(default_factory=dict)
+    me_solver: str = "rk4"
+    me_substeps: int = 1
+    me_tolerance: float = 1e-8
+
+    def interface_of(self, names) -> dict[str, str]:
+        """Component -> "cs" or "me" for the components ``names``."""
+        return {n: self.interfaces.get(n, self.interface) for n in names}
 
     @property
     def n_steps(self) -> int:
@@ -362,7 +382,27 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     engine = exp.get("engine", "compiled")
     if engine not in ENGINES:
         raise _err(origin, "experiment.engine", f"expected one of {', '.join(ENGINES)}, got {engine!r}")
-    experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples), plausibility, engine)
+    interface = exp.get("interface", "cs")
+    if interface not in INTERFACES:
+        raise _err(origin, "experiment.interface", f"expected one of {', '.join(INTERFACES)}, got {interface!r}")
+    interfaces = exp.get("interfaces", {})
+    if not isinstance(interfaces, dict):
+        raise _err(origin, "experiment.interfaces", "expected a table FMU = \"cs\" or \"me\"")
+    for comp, value in interfaces.items():
+        if value not in INTERFACES:
+            raise _err(origin, f"experiment.interfaces.{comp}", f"expected one of {', '.join(INTERFACES)}, "
+                                                               f"got {value!r}")
+    me_solver = exp.get("me_solver", "rk4")
+    if me_solver not in ME_SOLVERS:
+        raise _err(origin, "experiment.me_solver", f"expected one of {', '.join(ME_SOLVERS)}, got {me_solver!r}")
+    substeps = exp.get("me_substeps", 1)
+    if isinstance(substeps, bool) or not isinstance(substeps, int) or not 1 <= substeps <= 100_000:
+        raise _err(origin, "experiment.me_substeps", f"expected an integer from 1 to 100000, got {substeps!r}")
+    tolerance = _number(origin, "experiment.me_tolerance", exp.get("me_tolerance", 1e-8), positive=True, unit="1")
+    if tolerance >= 1:
+        raise _err(origin, "experiment.me_tolerance", f"expected a relative tolerance below 1, got {tolerance!r}")
+    experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples), plausibility, engine,
+                            interface, dict(interfaces), me_solver, substeps, tolerance)
     _check_run_size(origin, experiment)
 
     common = _parameters(origin, "components", data.get("components", {}))
