@@ -7,7 +7,7 @@ on the inputs the co-simulation loop recorded; the ME solver's convergence. Noth
                                       [--parts kpis,solvers,omsimulator,fmusim] [--out out/me-loop.json]
 
 - kpis: ``mrcosim run`` of the scenario as it is (CS, the compiled engine) and with
-  ``experiment.interface = "me"`` (our master, rk4 at 1 sub-step and at 4); relative KPI differences per
+  ``experiment.interface = "me"`` (our master, rk4 at 1 sub-step); relative KPI differences per
   run, and of the KPIs' mean over the seeds per case (the table the scenario reports).
 - solvers: per ME setting (euler 1/4/16 sub-steps, rk4 1/2/4, cvode 1e-4/1e-6/1e-8) the largest relative
   KPI difference from rk4 at 16 sub-steps, first case and seed: how the error shrinks with the step or
@@ -64,8 +64,7 @@ def part_kpis(path, fmu_dir, base) -> dict:
     out = {"runs": {}, "means": {}}
     timings = {}
     results = {}
-    for label, extra in (("cs", []), ("me-rk4-1", ['experiment.interface="me"']),
-                         ("me-rk4-4", ['experiment.interface="me"', "experiment.me_substeps=4"])):
+    for label, extra in (("cs", []), ("me-rk4-1", ['experiment.interface="me"'])):
         began = time.perf_counter()
         results[label] = run(_scenario(path, base, extra), fmu_dir=fmu_dir)
         timings[label] = time.perf_counter() - began
@@ -74,7 +73,7 @@ def part_kpis(path, fmu_dir, base) -> dict:
             raise SystemExit(f"{label}: runs {bad} incomplete: {[r.error for r in results[label].runs if not r.complete]}")
     out["wall_time_s"] = timings
     cs = results["cs"]
-    for label in ("me-rk4-1", "me-rk4-4"):
+    for label in ("me-rk4-1",):
         me = results[label]
         out["runs"][label] = {a.label: _rel(a.kpis, b.kpis) for a, b in zip(cs.runs, me.runs)}
         means = {}
@@ -212,6 +211,7 @@ def main(argv=None) -> int:
     p.add_argument("--fmu-dir", default=str(REPO / "build" / "fmus" / "native"))
     p.add_argument("--stop-time", type=float, default=10.0)
     p.add_argument("--seeds", type=int, nargs="*")
+    p.add_argument("--solver-stop-time", type=float, default=4.0, help="stop time of the solvers part (s)")
     p.add_argument("--parts", default="kpis,solvers,omsimulator,fmusim")
     p.add_argument("--out", default=str(REPO / "out" / "me-loop.json"))
     args = p.parse_args(argv)
@@ -230,7 +230,9 @@ def main(argv=None) -> int:
             for case, d in k["means"][label].items():
                 print(f"{label:10s} {'mean ' + case:24s} {_fmt(d)}")
     if "solvers" in parts:
-        report["solvers"] = s = part_solvers(args.scenario, args.fmu_dir, base)
+        short = [b for b in base if not b.startswith("experiment.stop_time")] + \
+            [f"experiment.stop_time={args.solver_stop_time!r}"]
+        report["solvers"] = s = part_solvers(args.scenario, args.fmu_dir, short)
         print(f"== ME solver settings, {s['case']}: largest |KPI difference| from {s['against']}, %")
         for r in s["rows"]:
             print(f"{r['method']:6s} sub-steps {r['substeps']:3d} tol {r['tolerance']!s:7s} "

@@ -151,13 +151,14 @@ def fmusim_me(fmu, stop: float, interval: float, start_values: dict[str, object]
 
 
 def on_grid(columns: dict[str, np.ndarray], interval: float) -> dict[str, np.ndarray]:
-    """The rows at the output grid k * interval only: a host also writes rows at its events (OMSimulator at
-    every Controller sample, state events between grid points); at a grid time the last row (after the
-    event) is kept (``_read_csv`` already dropped the earlier rows of a repeated time)."""
+    """The columns at the output grid k * interval. A host also writes rows at its events (OMSimulator
+    at every Controller sample) and, with a fixed-step solver, at the first step at or after each
+    interval (OMSimulator's euler at 1e-4 s logs 0.0101, 0.0202, ... for an interval of 0.01 s): a grid
+    time the host wrote is taken as written (the row after the event: ``_read_csv`` keeps the last
+    row of a repeated time), any other is interpolated linearly between its neighbours."""
     t = columns["time"]
-    k = np.round(t / interval)
-    keep = np.abs(t - k * interval) <= 1e-9 * max(1.0, interval)
-    return {n: v[keep] for n, v in columns.items()}
+    grid = np.arange(int(round(t[-1] / interval)) + 1) * interval
+    return {"time": grid, **{n: np.interp(grid, t, v) for n, v in columns.items() if n != "time"}}
 
 
 def describe(run: MeHostRun) -> str:

@@ -1,4 +1,4 @@
-"""Fixed-step co-simulation of FMI 2.0 and FMI 3.0 co-simulation FMUs on fmpy.
+"""Fixed-step co-simulation of FMI 2.0 and FMI 3.0 FMUs on fmpy: co-simulation and Model Exchange.
 
 Every FMU is reached through one small interface (``Fmi2Instance``,
 ``Fmi3Instance``: instantiate, setup, enter/exit initialization, get/set by
@@ -45,6 +45,26 @@ Call order (one run):
       they held at t_k); a multi-rate FMU keeps the inputs of (a).
    An FMU steps every ``step_multiple`` macro steps, with step multiple*h.
 4. ``terminate()``: terminate and free every instance (also after errors).
+
+Model Exchange FMUs (``interfaces={name: "me"}``; scenario key experiment.interface(s)). Each is a
+``Fmi2MeInstance``/``Fmi3MeInstance``: the same interface as above, so the plan, the recorder and the
+couplings treat it as any FMU, with three differences, all inside master/me.py's ``MeSystem`` (one per
+run, over every ME FMU, one solver and one state vector; its docstring gives its call order):
+
+- connections between two ME FMUs are not links of the master: the ME system sets them, in dependency
+  order, at every derivative evaluation and event iteration (also in initialization mode, between 2.
+  enter and exit);
+- after exitInitializationMode the ME system runs the first event iteration and enters
+  continuous-time mode; a setReal from the master (inputs from CS FMUs, at the communication points,
+  held over the step) re-resolves those connections;
+- the doStep of any ME FMU integrates them ALL from t_k to t_k + h (the others' doSteps of that step
+  are no-ops), handling time events, state events and completedIntegratorStep on the way. The plan
+  therefore treats the ME FMUs as one unit: a doStep or setReal of one invalidates every ME FMU's
+  outputs read before (``_forget_me_outputs``, ``Call.blocks``).
+
+ME FMUs step at multiple 1, with jacobi or gauss-seidel (the transfer couplings copy other tools' CS
+transfers); the compiled and container engines run CS FMUs only (run.py takes the Python master for a
+run with ME FMUs; the container refuses them by name).
 
 Two couplings reproduce the transfer semantics of other masters exactly,
 so that their results can be compared value for value (``mrcosim.exchange``):
