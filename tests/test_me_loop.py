@@ -239,13 +239,15 @@ INTERFACE_MIXES = {
 
 
 @needs_corpus
+@pytest.mark.parametrize("coupling", ["jacobi", "gauss-seidel"])
 @pytest.mark.parametrize("mix", sorted(INTERFACE_MIXES))
-def test_a_system_mixing_me_and_cs_fmus_of_both_versions_runs_from_a_scenario(mixed, mix):
-    folder = mixed / mix
+def test_a_system_mixing_me_and_cs_fmus_of_both_versions_runs_from_a_scenario(mixed, mix, coupling):
+    folder = mixed / f"{mix}-{coupling}"
     folder.mkdir(exist_ok=True)
     for fmu in mixed.glob("*.fmu"):
         shutil.copy(fmu, folder)
-    result = run(_scenario(folder, INTERFACE_MIXES[mix]), fmu_dir=folder)
+    scenario = load_scenario(_scenario(folder, INTERFACE_MIXES[mix]), [f'experiment.coupling="{coupling}"'])
+    result = run(scenario, fmu_dir=folder)
     assert result.complete, [r.error for r in result.runs]
     columns = result.runs[0].columns
     x0 = columns["Oscillator.x0"]

@@ -149,7 +149,7 @@ from __future__ import annotations
 import difflib
 import math
 import shutil
-from ctypes import CFUNCTYPE, POINTER, byref, c_double, c_int, c_size_t, c_uint, c_void_p, cast
+from ctypes import CFUNCTYPE, byref, c_double, c_int, c_size_t, c_uint, c_void_p, cast
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -512,8 +512,13 @@ class _ModelExchange:
         self.name = slave.name
         self.nx = int(md.numberOfContinuousStates)
         self.nz = int(md.numberOfEventIndicators)
-        self._vr, self._value = (c_uint * 1)(), (c_double * 1)()
         self._fns = None
+        # ctypes buffers made once, numpy views over them: no argument conversion per call
+        self._buffers = {key: (c_double * max(1, n))() for key, n in
+                         (("x", self.nx), ("dx", self.nx), ("nominal", self.nx), ("z", self.nz))}
+        self._views = {k: np.frombuffer(b, dtype=np.float64)[:(self.nz if k == "z" else self.nx)]
+                       for k, b in self._buffers.items()}
+        self._sizes = {"x": c_size_t(self.nx), "z": c_size_t(self.nz)}
 
     def _fn(self, key: str):
         if self._fns is None:
@@ -528,28 +533,34 @@ class _ModelExchange:
             raise MeError(f"FMU '{self.name}' {what}{at} returned {name}: {self.slave.messages_since(mark)}",
                           self.name, time)
 
-    def _array_call(self, key: str, what: str, x: np.ndarray):
+    def _array_call(self, key: str, what: str, buffer: str):
         mark = self.slave.logged
-        self._check(self._fn(key)(self.component, x.ctypes.data_as(_DOUBLE_P), c_size_t(x.size)), what, mark)
+        size = self._sizes["z" if buffer == "z" else "x"]
+        self._check(self._fn(key)(self.component, self._buffers[buffer], size), what, mark)
 
     def set_time(self, t: float):
         mark = self.slave.logged
         self._check(self._fn("set_time")(self.component, c_double(t)), "setTime", mark)
 
     def set_states(self, x):
-        self._array_call("set_states", "setContinuousStates", np.ascontiguousarray(x))
+        self._views["x"][:] = x
+        self._array_call("set_states", "setContinuousStates", "x")
 
     def get_states(self, x):
-        self._array_call("get_states", "getContinuousStates", x)
+        self._array_call("get_states", "getContinuousStates", "x")
+        x[:] = self._views["x"]
 
     def get_nominals(self, x):
-        self._array_call("get_nominals", "getNominalsOfContinuousStates", x)
+        self._array_call("get_nominals", "getNominalsOfContinuousStates", "nominal")
+        x[:] = self._views["nominal"]
 
     def get_derivatives(self, dx):
-        self._array_call("get_derivatives", "getDerivatives", dx)
+        self._array_call("get_derivatives", "getDerivatives", "dx")
+        dx[:] = self._views["dx"]
 
     def get_event_indicators(self, z):
-        self._array_call("get_event_indicators", "getEventIndicators", z)
+        self._array_call("get_event_indicators", "getEventIndicators", "z")
+        z[:] = self._views["z"]
 
     def enter_event_mode(self):
         mark = self.slave.logged
@@ -559,19 +570,23 @@ class _ModelExchange:
         mark = self.slave.logged
         self._check(self._fn("enter_continuous_time_mode")(self.component), "enterContinuousTimeMode", mark)
 
-    def transfer_get(self, vr: int) -> float:
-        mark = self.slave.logged
-        self._vr[0] = vr
-        n = c_size_t(1)
-        self._check(self._fn("get_real")(self.component, self._vr, n, self._value, *self._counts), "getReal", mark)
-        return self._value[0]
+    def transfer_reader(self, vrs: list[int]):
+        """(values, read): read() gets the outputs ``vrs`` into the ctypes array ``values``."""
+        return self._transfer("get_real", "getReal", vrs)
 
-    def transfer_set(self, vr: int, value: float):
-        mark = self.slave.logged
-        self._vr[0] = vr
-        self._value[0] = value
-        self._check(self._fn("set_real")(self.component, self._vr, c_size_t(1), self._value, *self._counts),
-                    "setReal", mark)
+    def transfer_writer(self, vrs: list[int]):
+        """(values, write): write() sets the inputs ``vrs`` from the ctypes array ``values``."""
+        return self._transfer("set_real", "setReal", vrs)
+
+    def _transfer(self, key: str, what: str, vrs: list[int]):
+        n = len(vrs)
+        refs, values, count = (c_uint * n)(*vrs), (c_double * n)(), c_size_t(n)
+        args = (refs, count, values, count) if self._counts else (refs, count, values)
+
+        def call():
+            mark = self.slave.logged
+            self._check(self._fn(key)(self.component, *args), what, mark)
+        return values, call
 
     # the master's view: a doStep advances the whole ME system; an input set re-resolves its connections
     def doStep(self, t: float, h: float):
@@ -618,7 +633,7 @@ class Fmi2MeInstance(_ModelExchange, Fmi2Instance):
               "enter_event_mode": "fmi2EnterEventMode", "enter_continuous_time_mode": "fmi2EnterContinuousTimeMode",
               "new_discrete_states": "fmi2NewDiscreteStates", "completed": "fmi2CompletedIntegratorStep",
               "get_real": "fmi2GetReal", "set_real": "fmi2SetReal"}
-    _counts = ()
+    _counts = False   # FMI 3.0's get/set take the number of values after the values
 
     def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
         md = slave.md
@@ -662,7 +677,7 @@ class Fmi3MeInstance(_ModelExchange, Fmi3Instance):
         self.component = None
         self._times = (0.0, None)
         self._me_setup(slave)
-        self._counts = (c_size_t(1),)
+        self._counts = True
         self._flags = tuple(fmi3Boolean() for _ in range(5)) + (fmi3Float64(),)
         self._enter, self._terminate = fmi3Boolean(), fmi3Boolean()
 
@@ -691,7 +706,6 @@ class Fmi3MeInstance(_ModelExchange, Fmi3Instance):
 
 _INSTANCES = {"2.0": Fmi2Instance, "3.0": Fmi3Instance}
 _ME_INSTANCES = {"2.0": Fmi2MeInstance, "3.0": Fmi3MeInstance}
-_DOUBLE_P = POINTER(c_double)
 
 
 class FmuTerminated(FMICallException):

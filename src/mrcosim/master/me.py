@@ -105,8 +105,8 @@ class MeMember(Protocol):
     def update_discrete_states(self) -> tuple[bool, bool, bool, float | None]: ...
     def enter_continuous_time_mode(self) -> None: ...
     def completed_integrator_step(self) -> tuple[bool, bool]: ...
-    def transfer_get(self, vr: int) -> float: ...
-    def transfer_set(self, vr: int, value: float) -> None: ...
+    def transfer_reader(self, vrs: list[int]) -> tuple: ...   # (ctypes values, read()): getReal of vrs
+    def transfer_writer(self, vrs: list[int]) -> tuple: ...   # (ctypes values, write()): setReal of vrs
 
 
 @dataclass(frozen=True)
@@ -153,8 +153,8 @@ class MeSystem:
     def __init__(self, members: list, transfers: list[Transfer], solver: MeSolver, step: float):
         self.members = list(members)
         self.by_name = {m.name: m for m in self.members}
-        self.transfers = [(self.by_name[t.source], t.output_vr, self.by_name[t.dest], t.input_vr,
-                           t.factor, t.offset, t) for t in transfers]
+        self.transfers = list(transfers)
+        self._plan = self._plan_transfers(self.transfers)
         self.solver = solver
         self.step = float(step)
         self.nx = sum(m.nx for m in self.members)
@@ -166,7 +166,6 @@ class MeSystem:
         self.time = math.nan
         self.x = np.zeros(self.nx)
         self.z = np.zeros(self.nz)
-        self._held: dict[tuple[int, int], float] = {}   # input -> value last set by a transfer
         self._next_events: list[float | None] = [None] * len(self.members)
         self._cvode = None
         self.events = {"time": 0, "state": 0, "step": 0}   # counted for the notes and tests
@@ -174,21 +173,51 @@ class MeSystem:
         self.evaluations = 0
 
     # ---------------------------------------------------------------- the right-hand side
+    def _plan_transfers(self, ordered: list[Transfer]) -> list:
+        """The ordered connections as calls: consecutive connections from one source share one getReal
+        (an input set in between belongs to another FMU, so it cannot change that source's outputs), and
+        the inputs they feed in one FMU one setReal. Per read: (values, read, [(values, write, picks,
+        held)]), picks = (index in the read, factor, offset, Transfer) per input, held = the values last
+        written (NaN: never)."""
+        plan = []
+        i = 0
+        while i < len(ordered):
+            j = i
+            while j + 1 < len(ordered) and ordered[j + 1].source == ordered[i].source:
+                j += 1
+            group = ordered[i:j + 1]
+            outputs = list(dict.fromkeys(t.output_vr for t in group))
+            values, read = self.by_name[group[0].source].transfer_reader(outputs)
+            writes = []
+            for dest in dict.fromkeys(t.dest for t in group):
+                feeds = [t for t in group if t.dest == dest]
+                dvalues, write = self.by_name[dest].transfer_writer([t.input_vr for t in feeds])
+                picks = tuple((outputs.index(t.output_vr), t.factor, t.offset, t) for t in feeds)
+                writes.append((dvalues, write, picks, [math.nan] * len(feeds)))
+            plan.append((values, read, writes))
+            i = j + 1
+        return plan
+
     def resolve(self) -> bool:
         """Set every connected input from its source output, in dependency order. True if any input
         took a value other than the one it last had from a transfer."""
         changed = False
-        held = self._held
-        for src, ovr, dst, ivr, factor, offset, t in self.transfers:
-            value = src.transfer_get(ovr) * factor + offset
-            if not math.isfinite(value):
-                raise MeError(f"non-finite value {value!r} for input {t.dest}.{t.input} from {t.source}.{t.output} "
-                              f"at t = {self.time:.9g} s", t.dest, self.time)
-            key = (id(dst), ivr)
-            if held.get(key) != value:
-                held[key] = value
-                dst.transfer_set(ivr, value)
-                changed = True
+        isfinite = math.isfinite
+        for values, read, writes in self._plan:
+            read()
+            for dvalues, write, picks, held in writes:
+                new = False
+                for k, (j, factor, offset, t) in enumerate(picks):
+                    value = values[j] * factor + offset
+                    if not isfinite(value):
+                        raise MeError(f"non-finite value {value!r} for input {t.dest}.{t.input} from "
+                                      f"{t.source}.{t.output} at t = {self.time:.9g} s", t.dest, self.time)
+                    if held[k] != value:
+                        held[k] = dvalues[k] = value
+                        new = True
+                if new:
+                    write()
+                    changed = True
         return changed
 
     def _set(self, t: float, x: np.ndarray) -> None:
