@@ -22,14 +22,14 @@ component, the experiment and one or more cases::
     engine = "compiled"           # default: the master's plan executed in C (master/cengine.py); "master":
                                   # the Python master, the readable reference; "container": the same coupling
                                   # inside fmpy's container FMU (master/engines.py); all give the same numbers
-    [experiment.step_multiples]   # optional multi-rate: FMU -> integer multiple of step
-    Controller = 1
     interface = "cs"              # default interface of every FMU: "cs" co-simulation, "me" Model Exchange
                                   # (the master integrates all ME FMUs with one solver: master/me.py; the
-                                  # Python master runs them, whatever experiment.engine says)
+                                  # Python master runs them, whatever engine says; `mrcosim run --interface`)
     me_solver = "rk4"             # ME only: "rk4" (default), "euler" (fixed sub-steps) or "cvode" (variable)
     me_substeps = 1               # rk4/euler: sub-steps per communication step (default 1)
     me_tolerance = 1e-8           # cvode: relative tolerance (default 1e-8)
+    [experiment.step_multiples]   # optional multi-rate: FMU -> integer multiple of step (ME FMUs: 1)
+    Controller = 1
     [experiment.interfaces]       # optional per FMU, over experiment.interface
     Vehicle = "me"
 
