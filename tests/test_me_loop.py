@@ -388,3 +388,72 @@ def test_a_do_step_at_another_time_than_the_me_systems_is_one_line():
             cosim.slaves["Dahlquist"].fmu.doStep(0.5, 0.01)
     finally:
         cosim.terminate()
+
+
+# ---------------------------------------------------------------- the ME system alone, on a model in Python
+class _Falling:
+    """A member of the ME system in pure Python: h' = -1 from h = 1; a state event where h crosses 0.25
+    (h is reset to 1), a time event at 0.6 s (a counter), a step event asked once after 0.3 s."""
+    name, nx, nz = "Falling", 1, 1
+
+    def __init__(self):
+        self.t, self.h, self.count, self.asked = 0.0, 1.0, 0, False
+        self.calls: list[str] = []
+
+    def set_time(self, t):
+        self.t = t
+
+    def set_states(self, x):
+        self.h = float(x[0])
+
+    def get_states(self, x):
+        x[0] = self.h
+
+    def get_nominals(self, x):
+        x[0] = 1.0
+
+    def get_derivatives(self, dx):
+        dx[0] = -1.0
+
+    def get_event_indicators(self, z):
+        z[0] = self.h - 0.25
+
+    def enter_event_mode(self):
+        self.calls.append(f"event {self.t:.6f}")
+
+    def update_discrete_states(self):
+        if self.h <= 0.25 + 1e-12:
+            self.h = 1.0
+        if abs(self.t - 0.6) < 1e-12:
+            self.count += 1
+        return False, False, True, (0.6 if self.t < 0.6 - 1e-12 else None)
+
+    def enter_continuous_time_mode(self):
+        pass
+
+    def completed_integrator_step(self):
+        if self.t >= 0.3 - 1e-12 and not self.asked:
+            self.asked = True
+            return True, False
+        return False, False
+
+    def transfer_reader(self, vrs):
+        raise AssertionError("no connections")
+
+    transfer_writer = transfer_reader
+
+
+@pytest.mark.parametrize("method", ["rk4", "euler", "cvode"])
+def test_the_me_system_handles_state_time_and_step_events(method):
+    from mrcosim.master.me import MeSystem
+    member = _Falling()
+    system = MeSystem([member], [], MeSolver(method, 1, 1e-10), 0.1)
+    system.start(0.0)
+    for k in range(10):
+        system.advance(k * 0.1, 0.1)
+    assert system.events == {"time": 1, "state": 1, "step": 1}
+    assert member.count == 1
+    # h = 1 - t reaches 0.25 at t = 0.75 (every solver is exact on a constant slope), then restarts at 1
+    assert list(system.state_event_times) == pytest.approx([0.75], abs=1e-9)
+    assert member.h == pytest.approx(1.0 - 0.25, abs=1e-9)
+    assert [c.split()[1][:4] for c in member.calls] == ["0.30", "0.60", "0.75"]   # step, time, state event
