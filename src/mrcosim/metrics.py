@@ -222,18 +222,37 @@ def weighted_signal(signal, fs: float, weighting: str = "Wk") -> np.ndarray:
     fs = _positive(fs, "fs", "Hz")
     _weighting_parameters(weighting)
     pad = int(math.ceil(_PAD_TIME_CONSTANTS / _slowest_decay_rate(weighting) * fs))
-    from scipy import fft as _fft   # here, not at the top: importing the CLI must not cost scipy (issue 17)
-    m = _fft.next_fast_len(x.size + pad, real=True)
-    spectrum = _fft.rfft(x, m)
-    response = frequency_response(_fft.rfftfreq(m, 1.0 / fs), weighting)
-    return _fft.irfft(spectrum * response, m)[: x.size]
+    m = next_fast_len(x.size + pad)
+    spectrum = np.fft.rfft(x, m)
+    response = frequency_response(np.fft.rfftfreq(m, 1.0 / fs), weighting)
+    return np.fft.irfft(spectrum * response, m)[: x.size]
+
+
+def next_fast_len(n: int) -> int:
+    """The smallest 5-smooth number (2^a 3^b 5^c) >= n: a length numpy's pocketfft transforms fastest, and
+    the one scipy.fft.next_fast_len(n, real=True) gives. numpy.fft, not scipy.fft, because importing
+    scipy.fft costs about 0.25 s, as much as the simulation of a 10 s run (issue 17); for these lengths both
+    run the same pocketfft code and give the same bits (tests/test_metrics_fft.py)."""
+    if n <= 6:
+        return max(int(n), 1)
+    best = 1 << (int(n) - 1).bit_length()   # a power of two >= n
+    p5 = 1
+    while p5 < best:
+        p35 = p5
+        while p35 < best:
+            p2 = p35 << max(0, (int(n) - 1) // p35).bit_length()   # p35 * 2^k >= n, k smallest
+            while p2 // 2 >= n:
+                p2 //= 2
+            best = min(best, p2)
+            p35 *= 3
+        p5 *= 5
+    return best
 
 
 def _periodic_weighted_rms(x: np.ndarray, fs: float, weighting: str) -> float:
     n = x.size
-    from scipy import fft as _fft
-    spectrum = _fft.rfft(x)
-    gain = np.abs(frequency_response(_fft.rfftfreq(n, 1.0 / fs), weighting))
+    spectrum = np.fft.rfft(x)
+    gain = np.abs(frequency_response(np.fft.rfftfreq(n, 1.0 / fs), weighting))
     # One-sided Parseval: every bin but DC (and Nyquist, for even n) stands for two.
     fold = np.full(spectrum.size, 2.0)
     fold[0] = 1.0
