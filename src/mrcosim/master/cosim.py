@@ -141,7 +141,8 @@ from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE, 
 from fmpy.fmi2 import calloc, free
 from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
 
-from ..archive import ArchiveError, extract_temp
+from ..archive import ArchiveError
+from . import unpacked
 from ..physics.limits import INT32_MAX, INT32_MIN
 from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
 from .ssp import SystemStructure
@@ -193,6 +194,7 @@ class Slave:
     depends: dict = field(default_factory=dict)   # output vr -> vrs of the inputs it depends on directly
     logged: int = 0     # messages received so far (``messages`` keeps the last 50)
     choices: dict = field(default_factory=dict)   # selector -> names of codes 1, 2, ... (spec.SELECTOR_TYPE)
+    release: object = None   # ends the lease of ``unzipdir`` (master/unpacked.py)
 
     def load(self):
         """Read the model description of ``path``: an FMU file, or an FMU's unpacked folder."""
@@ -228,8 +230,9 @@ class Slave:
         if self.path.is_dir():
             self.unzipdir = str(self.path)
         else:
-            try:   # checked and bounded, removed again if it fails (mrcosim.archive)
-                self.unzipdir = str(extract_temp(self.path))
+            try:   # checked and bounded, removed again if it fails (mrcosim.archive); reused in a scope
+                once = getattr(self.md.coSimulation, "canBeInstantiatedOnlyOncePerProcess", True)
+                self.unzipdir, self.release = unpacked.lease(self.path, shareable=not once)
             except ArchiveError as exc:
                 raise CoSimulationError(f"FMU '{self.name}': {exc}", self.name) from None
         self.fmu = fmu_instance(self, self.unzipdir)
@@ -293,6 +296,10 @@ class Slave:
         if self.fmu is not None:
             self.fmu.close()
             self.fmu = None
+        if self.release is not None:   # a lease (master/unpacked.py): removed or kept for the next instance
+            self.release()
+            self.release = None
+            self.unzipdir = None
         if self.unzipdir is not None and self.unzipdir != str(self.path):
             # one extracted folder per instance (about 1.1 MB for ours), nobody else removes it;
             # the FMU's libraries stay mapped, so on Linux the folder can go while they are loaded.

@@ -117,6 +117,8 @@ def reuse_worker_folders() -> None:
     """From now on points of this process reuse one folder per bundle (``worker_folder``), until as many
     ``release_worker_folders`` calls have come."""
     _REUSING[os.getpid()] = _REUSING.get(os.getpid(), 0) + 1
+    from ..master import unpacked
+    unpacked.hold()   # and its FMUs' extractions across points (master/unpacked.py)
 
 
 def _write_new(path: Path, data: bytes) -> None:
@@ -192,6 +194,9 @@ def release_worker_folders(final: bool = False) -> int:
     """One ``reuse_worker_folders`` less; when none is left (or ``final``: at exit), remove every bundle folder
     this process made (``worker_folder``). The number removed."""
     pid = os.getpid()
+    from ..master import unpacked
+    for _ in range(_REUSING.get(pid, 0) if final else min(_REUSING.get(pid, 0), 1)):
+        unpacked.release()
     left = 0 if final else max(_REUSING.get(pid, 0) - 1, 0)
     if left:
         _REUSING[pid] = left
