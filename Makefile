@@ -24,7 +24,7 @@ build: $(STAMP)
 run: $(STAMP)
 	$(BIN)/mrcosim build --kind all --platform this
 	$(BIN)/mrcosim catalogue
-	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4
+	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4 --plots
 
 # On every core (pytest-xdist; --dist loadscope keeps each module's fixtures on one worker). The workers
 # share one build of the FMUs (tests/conftest.py). Tests marked `alone` (timing-dependent) run after, on

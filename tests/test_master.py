@@ -505,7 +505,7 @@ def written(fmu_dir, tmp_path_factory):
     out = tmp_path_factory.mktemp("results")
     result = run(SCENARIOS / "passive-linear.toml", overrides=["experiment.stop_time=1.5",
                                                                 "experiment.warmup=0.5"],
-                 fmu_dir=fmu_dir, out=out)
+                 fmu_dir=fmu_dir, out=out, plots=True)
     assert result.complete
     return result, out
 
@@ -637,9 +637,10 @@ def cli(*args, cwd: Path) -> subprocess.CompletedProcess:
 def test_cli_run_prints_the_table_and_writes_every_file(tmp_path, fmu_dir):
     out = tmp_path / "out"
     proc = cli("run", SCENARIOS / "passive-linear.toml", "--out", out, "--fmu-dir", fmu_dir,
-               "--stop-time", "0.6", "--step", "0.002", "--set", "experiment.warmup=0.2", cwd=tmp_path)
+               "--stop-time", "0.6", "--step", "0.002", "--set", "experiment.warmup=0.2", "--plots", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "passive-linear" in proc.stdout and "rms_body_acceleration" in proc.stdout
+    assert "wrote 5 files" in proc.stdout and "time_histories.png, kpis.png" in proc.stdout
     assert "Traceback" not in proc.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert summary["experiment"]["stop_time"] == 0.6 and summary["experiment"]["step"] == 0.002

@@ -301,7 +301,11 @@ def _kpis(columns: dict, cfg, warmup: float) -> dict:
 
 
 def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline: bool = True, repeat: int = 1,
-          log=lambda text: print(text, file=sys.stderr, flush=True)) -> dict:
+          log=lambda text: print(text, file=sys.stderr, flush=True), only=None) -> dict:
+    """``only``: substrings of engine names; when given, only the engines whose name holds one are timed."""
+    def wanted(name: str) -> bool:
+        return not only or any(part in name for part in only)
+    baseline = baseline and wanted("baseline master")
     overrides = [] if stop_time is None else [f"experiment.stop_time={float(stop_time)!r}"]
     if stop_time is not None and load_scenario(scenario).experiment.warmup >= stop_time:
         overrides.append("experiment.warmup=0.0")
@@ -323,7 +327,8 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
             old = baseline_engine()
         except (RuntimeError, subprocess.CalledProcessError) as exc:
             skipped["baseline master"] = str(exc).splitlines()[0]
-    flavour_dirs = {kind: _flavour_dir(kind, (fmu_dirs or {}).get(kind)) for kind in ("python", "native")}
+    flavour_dirs = {kind: _flavour_dir(kind, (fmu_dirs or {}).get(kind)) for kind in ("python", "native")
+                    if kind == "native" or wanted(f"master, {kind} FMUs")}
     c_loop, why = _c_loop_hook()
     if c_loop is None:
         skipped["C loop"] = why
@@ -346,6 +351,8 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
 
         def best(name, run_once):
             """The fastest of ``repeat`` runs (the others differ by the load of a shared machine only)."""
+            if not wanted(name):
+                return
             runs = []
             for _ in range(repeat):
                 log(f"{case.name}: {name}")
@@ -394,7 +401,7 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
             columns = pure_loop.simulate(controller, seed, stop_time=exp.stop_time, period=period)
             return {"wall_time": time.perf_counter() - start, "columns": columns}
         best("pure Python loop", pure)
-        if c_loop is not None:
+        if c_loop is not None and wanted("C loop"):
             log(f"{case.name}: C loop")
             engines["C loop"] = c_loop(controller, seed, exp.stop_time, period)
         for name, res in engines.items():
@@ -408,7 +415,8 @@ def bench(scenario=SCENARIO, stop_time=None, seed=None, fmu_dirs=None, baseline:
         base = {name: engines[name]["wall_time"] for name in ("pure Python loop", "C loop", "master, native FMUs",
                                                              "run(), master") if name in engines}
         for row in rows[-len(engines):]:
-            row["ratio_to_pure_python"] = row["wall_time"] / base["pure Python loop"]
+            row["ratio_to_pure_python"] = row["wall_time"] / base["pure Python loop"] \
+                if "pure Python loop" in base else None
             # against the Python master measured in this process: the loop against its loop, run() against run()
             master = "run(), master" if row["engine"].startswith("run()") else "master, native FMUs"
             row["ratio_to_master"] = row["wall_time"] / base[master] if master in base else None
@@ -426,7 +434,7 @@ def table(data: dict) -> str:
         return "-" if v is None else format(v, fmt)
     head = ["case", "engine", "us/step", "x pure Python", "x C", "x master", "x faster than baseline", "init [s]",
             "B/sample (signals)", "max KPI diff vs reference [%]"]
-    rows = [[r["case"], r["engine"], f"{r['us_per_step']:.1f}", f"{r['ratio_to_pure_python']:.2f}",
+    rows = [[r["case"], r["engine"], f"{r['us_per_step']:.1f}", num(r["ratio_to_pure_python"], ".2f"),
              num(r["ratio_to_c"], ".2f"), num(r.get("ratio_to_master"), ".3f"), num(r.get("speedup_vs_baseline"), ".2f"), num(r["init_time"], ".2f"),
              "-" if r["bytes_per_sample"] is None else f"{r['bytes_per_sample']:.0f} ({r['n_signals']})",
              num(None if r["max_kpi_relative_difference"] is None else 100 * r["max_kpi_relative_difference"], ".3f")]
@@ -450,13 +458,16 @@ def main(argv=None) -> int:
     ap.add_argument("--native-fmus", metavar="DIR", help="this tree's native FMUs (default build/fmus/native)")
     ap.add_argument("--repeat", type=int, default=1, help="runs per engine and case; the fastest counts")
     ap.add_argument("--no-baseline", action="store_true", help="leave out the baseline master")
+    ap.add_argument("--only", action="append", metavar="TEXT",
+                    help="time only the engines whose name contains TEXT (repeatable), e.g. --only 'run()' "
+                         "--only 'C loop' --only 'compiled engine'")
     ap.add_argument("--json", "--out", dest="json", help="write the measurements to this JSON file")
     args = ap.parse_args(argv)
     stop = args.stop_time if args.stop_time is not None else (QUICK_STOP_TIME if args.quick else None)
     try:
         data = bench(args.scenario, stop, args.seed, {"python": args.python_fmus, "native": args.native_fmus},
                      baseline=not args.no_baseline,
-                     repeat=max(1, args.repeat))
+                     repeat=max(1, args.repeat), only=args.only)
     except ValueError as exc:   # ScenarioError / ConfigurationError: one line, no traceback
         print(f"bench: error: {exc}", file=sys.stderr)
         return 2

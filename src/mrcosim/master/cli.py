@@ -31,7 +31,7 @@ def cmd_run(args) -> int:
         # --jobs, its engine and when to use it come from the sweep layer above (mrcosim.sweep.cli.register)
         on_engine = getattr(args, "run_on_engine", None)
         if on_engine is None or extracted is not None or args.runs_in_process(scenario, args):
-            result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True)
+            result = run(scenario, fmu_dir=fmu_dir, out=out, progress=True, plots=args.plots)
         else:   # the cases x seeds on the sweep engine (same results, same files, same order)
             result = on_engine(scenario, args, fmu_dir, out)
     except (ScenarioError, ConfigurationError, SystemStructureError, OutputError) as exc:
@@ -53,8 +53,9 @@ def cmd_run(args) -> int:
         print(f"note: {note}", file=sys.stderr)
     print(table(result))
     if result.runs:
-        print(f"\nwrote {2 * len(result.runs) + 3} files to {out}/ (summary.json, per case results.csv and "
-              f"results.mat, plots)")
+        plots = ", time_histories.png, kpis.png" if args.plots else ""
+        print(f"\nwrote {2 * len(result.runs) + 1 + 2 * bool(args.plots)} files to {out}/ (summary.json, per run "
+              f"results.csv and results.mat{plots})" + ("" if args.plots else f"; plots: mrcosim plot {out}"))
     failed = [r for r in result.runs if not r.complete]
     for r in failed:
         if r.kpi_errors:   # the run finished; one or more KPIs could not be computed
@@ -68,6 +69,17 @@ def cmd_run(args) -> int:
               file=sys.stderr)
         return 130
     return 1 if failed else 0
+
+
+def cmd_plot(args) -> int:
+    from ..errors import UserError
+    from .results import OutputError, plot_folder
+    try:
+        paths = plot_folder(Path(args.out))
+    except OutputError as exc:
+        raise UserError(str(exc)) from None
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0
 
 
 def _print_plan(scenario, overrides, fmu_dir) -> int:
@@ -171,7 +183,14 @@ def register(sub) -> None:
                    help="override experiment.engine: 'compiled' (default) runs the master's plan in C, "
                         "'master' the Python master (the readable reference), 'container' the same coupling "
                         "inside fmpy's container FMU; the same numbers (docs/convergence.md, section 8)")
+    p.add_argument("--plots", action="store_true",
+                   help="also draw time_histories.png and kpis.png (matplotlib: about 2 s more than a 10 s run "
+                        "costs; `mrcosim plot OUT` draws the same plots later from the files)")
     p.set_defaults(func=cmd_run)
+    p = sub.add_parser("plot", help="draw the plots of a run folder (time_histories.png, kpis.png) from its "
+                                    "summary.json and results.csv files")
+    p.add_argument("out", help="the --out folder of a finished `mrcosim run`")
+    p.set_defaults(func=cmd_plot)
     p = sub.add_parser("converge", help="KPI error of the master vs the monolithic reference, per step and coupling")
     p.add_argument("scenario", help="scenario TOML file (the quarter-car loop)")
     p.add_argument("--steps", type=float, nargs="+", metavar="H",

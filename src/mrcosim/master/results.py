@@ -1,5 +1,10 @@
 """Writing a Result: per run results.csv and results.mat, summary.json, plots, a table.
 
+Plots are drawn on request (``write_results(..., plots=True)``, ``mrcosim run --plots``) or afterwards
+from the written files (``plot_folder``, ``mrcosim plot OUT``): matplotlib's import and rendering cost
+about 1.9 s, six times the simulation of a 10 s run (issue 17), so a run that does not ask for them does
+not pay for them. Both ways give the same figures from the same values.
+
 CSV follows the FMI cross-check conventions: first column "time", quoted
 variable names in the header, one row per output point, SI values.
 
@@ -81,28 +86,30 @@ def write_csv(path: Path, columns: dict[str, np.ndarray]) -> None:
     import pyarrow as pa
     import pyarrow.csv as pa_csv
     names = list(columns)
-    table = pa.table({f"c{i}": np.asarray(columns[n], dtype=float) for i, n in enumerate(names)})
+    # Arrow arrays over the numpy buffers (no copy); pa.table(numpy) would import numpy.ma (20-130 ms) only to
+    # ask whether each array is masked
+    arrays = [np.ascontiguousarray(columns[n], dtype=float) for n in names]
+    table = pa.Table.from_arrays([pa.Array.from_buffers(pa.float64(), len(a), [None, pa.py_buffer(a)])
+                                  for a in arrays], names=[f"c{i}" for i in range(len(names))])
     with open(path, "wb") as f:
         f.write((",".join(f'"{n}"' for n in names) + "\n").encode("utf-8"))
         pa_csv.write_csv(table, f, write_options=pa_csv.WriteOptions(include_header=False))
 
 
 def write_mat(path: Path, columns: dict[str, np.ndarray], meta: dict) -> None:
-    """MATLAB file: ``time`` plus one struct per component (``Vehicle.body_acceleration`` ...)."""
-    from scipy.io import savemat
+    """MATLAB file: ``time`` plus one struct per component (``Vehicle.body_acceleration`` ...), the bytes
+    scipy's ``savemat(..., oned_as="column")`` gives (master/matfile.py, without scipy's import cost)."""
+    from .matfile import mat_bytes
     structs: dict[str, dict] = {}
     for name, values in columns.items():
         if name == "time":
             continue
         comp, var = name.split(".", 1)
-        structs.setdefault(comp, {})[var.replace(".", "_")] = values
-    buffer = io.BytesIO()
-    savemat(buffer, {"time": columns["time"], **structs, "info": meta}, oned_as="column")
-    data = bytearray(buffer.getvalue())
-    # The 116-byte text header carries scipy's creation time: a fixed text, so that the same run gives the
-    # same bytes (determinism across runs and worker counts, mrcosim run --jobs).
-    data[:116] = _MAT_HEADER
-    path.write_bytes(bytes(data))
+        structs.setdefault(comp, {})[var.replace(".", "_")] = np.asarray(values, dtype=float)
+    # A fixed header text, not scipy's creation time: the same run gives the same bytes (determinism across
+    # runs and worker counts, mrcosim run --jobs).
+    path.write_bytes(mat_bytes({"time": np.asarray(columns["time"], dtype=float), **structs, "info": meta},
+                               _MAT_HEADER.decode("ascii")))
 
 
 _MAT_HEADER = "MATLAB 5.0 MAT-file, Platform: any, written by mrcosim".ljust(116).encode("ascii")
@@ -250,7 +257,23 @@ def decimate(t: np.ndarray, y: np.ndarray, buckets: int = PLOT_BUCKETS) -> tuple
     return t[keep], y[keep]
 
 
+PLOT_FILES = ("time_histories.png", "kpis.png")
+
+
 def plot(result, out: Path) -> list[Path]:
+    """The two figures of a Result into the folder ``out``: the first run of each case, and each case's
+    KPI means with their spread over seeds."""
+    series = [(run.label, run.columns) for run in (result.runs_of(n)[0] for n in result.case_names()
+                                                    if result.runs_of(n))]   # a case not run (interrupted): none
+    stats = {n: {k: v[:2] for k, v in result.kpi_stats(n).items()} for n in result.case_names()}
+    return draw(result.scenario.name, series, stats, out)
+
+
+def draw(title: str, series: list[tuple[str, dict]], stats: dict[str, dict[str, tuple[float, float]]],
+         out: Path) -> list[Path]:
+    """``time_histories.png`` of ``series`` ((label, columns) per run) and ``kpis.png`` of ``stats`` (case ->
+    KPI -> (mean, spread)) into ``out``, each written atomically. The one drawing behind ``plot`` (a Result)
+    and ``plot_folder`` (a run folder on disk), so that both give the same figures."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -259,36 +282,105 @@ def plot(result, out: Path) -> list[Path]:
                ("Vehicle.suspension_deflection", "suspension deflection [m]"),
                ("Vehicle.tyre_deflection", "tyre deflection [m]")]
     fig, axes = plt.subplots(len(signals), 1, figsize=(10, 8), sharex=True)
-    for name in result.case_names():
-        if not result.runs_of(name):
-            continue   # not run (interrupted)
-        run = result.runs_of(name)[0]
-        for ax, (sig, label) in zip(axes, signals):
-            if sig in run.columns:
-                ax.plot(*decimate(run.columns["time"], run.columns[sig]), lw=0.8, label=run.label)
-                ax.set_ylabel(label)
+    for label, columns in series:
+        for ax, (sig, name) in zip(axes, signals):
+            if sig in columns:
+                ax.plot(*decimate(columns["time"], columns[sig]), lw=0.8, label=label)
+                ax.set_ylabel(name)
     axes[-1].set_xlabel("time [s]")
     axes[0].legend(loc="upper right", fontsize="small")
-    axes[0].set_title(f"{result.scenario.name}: time histories")
+    axes[0].set_title(f"{title}: time histories")
     fig.tight_layout()
-    path = out / "time_histories.png"
-    fig.savefig(path, dpi=110)
+    written.append(_savefig(fig, out / PLOT_FILES[0]))
     plt.close(fig)
-    written.append(path)
 
     fig, axes = plt.subplots(1, len(TABLE_KPIS), figsize=(3.2 * len(TABLE_KPIS), 4))
-    names = result.case_names()
+    names = list(stats)
     for ax, k in zip(axes, TABLE_KPIS):
-        stats = [result.kpi_stats(n).get(k, (float("nan"), 0.0, 0)) for n in names]
-        ax.bar(range(len(names)), [s[0] for s in stats], yerr=[s[1] for s in stats], capsize=3)
+        cells = [stats[n].get(k, (float("nan"), 0.0)) for n in names]
+        ax.bar(range(len(names)), [c[0] for c in cells], yerr=[c[1] for c in cells], capsize=3)
         ax.set_xticks(range(len(names)), names, rotation=60, ha="right", fontsize="small")
         ax.set_title(f"{k}\n[{KPI_UNITS[k]}]", fontsize="small")
     fig.tight_layout()
-    path = out / "kpis.png"
-    fig.savefig(path, dpi=110)
+    written.append(_savefig(fig, out / PLOT_FILES[1]))
     plt.close(fig)
-    written.append(path)
     return written
+
+
+def _savefig(fig, path: Path) -> Path:
+    with atomic_file(path) as tmp:
+        fig.savefig(tmp, dpi=110, format="png")
+    return path
+
+
+def plot_folder(out) -> list[Path]:
+    """Draw the plots of the run folder ``out`` (written by ``mrcosim run`` without ``--plots``) from its
+    summary.json and results.csv files, add them to the folder and its manifest (under the folder's lock,
+    each file atomically). The same figures as ``--plots`` gives. OutputError (one line) if ``out`` is
+    not a folder of a finished mrcosim run or a file in it cannot be read."""
+    out = Path(out)
+    if not (out / "summary.json").is_file():
+        raise OutputError(f"{out}: no summary.json: not the folder of a finished mrcosim run")
+    with output_lock(out):
+        check_output(out)   # a run's folder, holding only what mrcosim wrote
+        try:
+            doc = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+            manifest = json.loads((out / MANIFEST).read_text(encoding="utf-8"))
+            cases = doc["cases"]
+            title = str(doc["scenario"])
+            files = list(manifest["files"])
+        except FileNotFoundError as exc:
+            raise OutputError(f"{out}: {Path(exc.filename).name} is missing") from None
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise OutputError(f"{out}: summary.json or {MANIFEST} is unreadable ({type(exc).__name__})") from None
+        series, stats = [], {}
+        for case in cases:
+            try:
+                name = str(case["name"])
+                labels = [name] if "seeds" not in case else [f"{name}-seed{int(s['seed'])}" for s in case["seeds"]]
+                mean = case["kpis"]
+                spread = case.get("kpis_std") or {}
+                stats[name] = {k: (_number(mean[k]), _number(spread.get(k, 0.0))) for k in mean}
+            except (KeyError, TypeError, ValueError, AttributeError) as exc:
+                raise OutputError(f"{out}/summary.json: case entry unreadable ({type(exc).__name__}: {exc})") from None
+            path = next((out / label / "results.csv" for label in labels[:1]
+                         if f"{label}/results.csv" in files), None)
+            if path is not None:   # the first run of the case, as plot(); a case not run has no file
+                series.append((labels[0], read_csv(path)))
+        try:
+            written = draw(title, series, stats, out)
+            listed = files + [p.name for p in written if p.name not in files]
+            if listed != files:
+                manifest["files"] = listed
+                write_atomic(out / MANIFEST, json.dumps(manifest, indent=2) + "\n")
+        except OSError as exc:
+            raise OutputError(f"cannot write plots to {out}/: {reason(exc)}") from None
+    return written
+
+
+def _number(value) -> float:
+    """A KPI of summary.json: a number, or null where it was not finite."""
+    return float("nan") if value is None else float(value)
+
+
+def read_csv(path: Path) -> dict[str, np.ndarray]:
+    """A results.csv written by ``write_csv`` -> column name -> float64 values (bit for bit: the writer's
+    digits read back to the same doubles); OutputError naming the file if it is not such a CSV."""
+    import pyarrow as pa
+    import pyarrow.csv as pa_csv
+    try:
+        with open(path, "rb") as f:
+            header = f.readline().decode("utf-8").rstrip("\n")
+            names = [cell[1:-1] for cell in header.split(",")]
+            if not names or any(len(c) < 2 or c[0] != '"' or c[-1] != '"' for c in header.split(",")):
+                raise ValueError("its header is not the quoted names of the cross-check CSV")
+            columns = [f"c{i}" for i in range(len(names))]
+            table = pa_csv.read_csv(f, read_options=pa_csv.ReadOptions(column_names=columns),
+                                    convert_options=pa_csv.ConvertOptions(
+                                        column_types={c: pa.float64() for c in columns}))
+    except (OSError, ValueError, UnicodeDecodeError, pa.ArrowInvalid) as exc:
+        raise OutputError(f"{path}: cannot read: {' '.join(str(exc).split())[:200]}") from None
+    return {n: table.column(c).to_numpy() for n, c in zip(names, columns)}
 
 
 # ------------------------------------------------------------------ the output folder (module docstring)
@@ -537,8 +629,9 @@ def _move_into_place(new: Path, out: Path) -> Path | None:
     return aside
 
 
-def write_results(result, out: Path) -> list[Path]:
-    """Write every file of ``result`` into the folder ``out``, atomically (module docstring)."""
+def write_results(result, out: Path, plots: bool = False) -> list[Path]:
+    """Write every file of ``result`` into the folder ``out``, atomically (module docstring); the PNG plots
+    too if ``plots`` (else ``plot_folder`` draws them later from the files)."""
     out = Path(out)
     real = Path(os.path.realpath(out))   # a symbolic link to a folder: its target is replaced, the link stays
     with output_lock(out):
@@ -552,7 +645,7 @@ def write_results(result, out: Path) -> list[Path]:
             raise OutputError(f"cannot write results to {out}/: {reason(exc)}") from None
         try:
             os.chmod(tmp, 0o777 & ~_umask())   # mkdtemp makes it private; the results folder is not
-            written = _write_all(result, tmp)
+            written = _write_all(result, tmp, plots)
             old = _move_into_place(tmp, real)
         except OSError as exc:
             raise OutputError(f"cannot write results to {out}/: {reason(exc)}; the earlier contents of {out}/ "
@@ -584,7 +677,7 @@ def _umask() -> int:
         return mask
 
 
-def _write_all(result, folder: Path) -> list[str]:
+def _write_all(result, folder: Path, plots: bool) -> list[str]:
     """Every file into ``folder`` (a fresh one); summary.json last. Returns the relative paths."""
     written = []
     for run in result.runs:
@@ -595,7 +688,8 @@ def _write_all(result, folder: Path) -> list[str]:
                 "error": run.error or ""}
         write_mat(folder / run.label / "results.mat", run.columns, meta)
         written += [f"{run.label}/results.csv", f"{run.label}/results.mat"]
-    written += [p.relative_to(folder).as_posix() for p in plot(result, folder)]
+    if plots:
+        written += [p.relative_to(folder).as_posix() for p in plot(result, folder)]
     text = json.dumps(summary(result), indent=2) + "\n"
     (folder / MANIFEST).write_text(json.dumps({"written_by": "mrcosim", "kind": "run",
                                                "scenario": result.scenario.name,

@@ -21,6 +21,7 @@ import contextlib
 import math
 import shutil
 import signal
+import sys
 import threading
 import time as _time
 from dataclasses import dataclass, field
@@ -331,23 +332,25 @@ def check_parameter_ranges(plans, checked: set | None = None) -> None:
 
 
 def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
-        progress: bool = False, checked: set | None = None) -> Result:
+        progress: bool = False, checked: set | None = None, plots: bool = False) -> Result:
     """Run a scenario (path, dict or Scenario) and return its Result; write files if ``out`` is given.
 
     Ctrl-C: RunInterrupted (module docstring); ``out`` unusable or a disk error: results.OutputError (after
-    the runs, with the Result as its ``result``). ``checked``: see ``check_parameter_ranges``."""
+    the runs, with the Result as its ``result``). ``checked``: see ``check_parameter_ranges``. ``plots``: the
+    PNG plots too (results.write_results)."""
     from .results import OutputError, check_output, output_lock, write_results
     scenario = source if isinstance(source, Scenario) else load_scenario(source, overrides)
     if out is not None:
         check_output(Path(out))
-    with interruptible() as stop:
+    from . import unpacked
+    with interruptible() as stop, unpacked.scope():   # each FMU extracted once for the range checks and every run
         system, plans = prepare(scenario, fmu_dir)
         check_parameter_ranges(plans, checked)
         with output_lock(Path(out)) if out is not None else contextlib.nullcontext():
             result = _run_plans(scenario, plans, stop, progress)
             if out is not None and result.runs:   # interrupted before the first step: nothing replaces the old
                 try:
-                    write_results(result, Path(out))
+                    write_results(result, Path(out), plots)
                 except OutputError as exc:
                     exc.result = result   # a full disk loses the files, not what was computed
                     raise
@@ -359,7 +362,7 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
 def _run_plans(scenario: Scenario, plans, stop: StopRequest, progress: bool) -> Result:
     exp = scenario.experiment
     bar = None
-    if progress:
+    if progress and sys.stderr is not None and sys.stderr.isatty():   # tqdm(disable=None) shows nothing elsewhere
         from tqdm import tqdm
         # delay: no bar for runs shorter than 2 s; disable=None: none when stderr is not a terminal
         bar = tqdm(total=exp.n_steps * len(plans), unit="step", delay=2.0, leave=False,

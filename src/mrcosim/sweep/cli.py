@@ -83,7 +83,8 @@ def run_on_engine(scenario, args, fmu_dir, out):
     from .runs import run_parallel
     try:
         return run_parallel(scenario, jobs=args.jobs or default_workers(), scheduler=args.scheduler,
-                            fmu_dir=fmu_dir, progress=True, out=out, engine_options=engine_options(args))
+                            fmu_dir=fmu_dir, progress=True, out=out, engine_options=engine_options(args),
+                            plots=bool(getattr(args, "plots", False)))
     except RuntimeError as exc:   # a run the engine lost (workers died more often than allowed), or EngineError
         raise UserError(str(exc)) from None
 

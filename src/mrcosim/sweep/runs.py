@@ -32,8 +32,9 @@ def run_tasks(scenario, fmu_dir=None) -> list[PointTask]:
 
 
 def run_parallel(scenario, *, jobs: int | None = None, scheduler: str | None = None, client=None,
-                 fmu_dir=None, progress: bool = False, out=None, engine_options: dict | None = None) -> Result:
-    """Like ``master.run.run(scenario, out=out)``, each (case, seed) a task on the engine.
+                 fmu_dir=None, progress: bool = False, out=None, engine_options: dict | None = None,
+                 plots: bool = False) -> Result:
+    """Like ``master.run.run(scenario, out=out, plots=plots)``, each (case, seed) a task on the engine.
 
     The same guarantees as the in-process run: every input and FMU parameter range checked before
     anything runs (nothing created on bad input), ``out`` checked first and locked while the runs
@@ -67,7 +68,7 @@ def run_parallel(scenario, *, jobs: int | None = None, scheduler: str | None = N
         result = _result(scenario, plans, results, interrupted)
         if out is not None and results:   # interrupted before any run ended: nothing replaces the old
             try:
-                write_results(result, Path(out))
+                write_results(result, Path(out), plots)
             except OutputError as exc:
                 exc.result = result   # a full disk loses the files, not what was computed
                 raise
