@@ -124,3 +124,44 @@ def test_an_archive_changed_in_place_is_extracted_again(native_fmu_dir, extracti
         assert again != folder and len(calls) == 2
         assert "Vehicle" in (Path(again) / "modelDescription.xml").read_text()
         end()
+
+
+# ----------------------------------------------------------------- archive.extract's unchecked path (issue 17)
+
+def test_a_private_folder_of_plain_files_is_extracted_into_and_keeps_its_files_on_failure(native_fmu_dir, tmp_path,
+                                                                                           monkeypatch):
+    import zipfile
+    dest = tmp_path / "dest"
+    dest.mkdir(mode=0o700)
+    (dest / "note.json").write_text("{}")
+    assert archive._plain_private(dest) == {"note.json"}
+    archive.extract(native_fmu_dir / "Road.fmu", dest)
+    assert (dest / "modelDescription.xml").is_file()
+    shutil.rmtree(dest)
+    dest.mkdir(mode=0o700)
+    (dest / "note.json").write_text("{}")
+    calls = []
+    real = zipfile.ZipFile.extract
+
+    def failing(self, member, path=None, pwd=None):
+        calls.append(member)
+        if len(calls) == 3:
+            raise OSError(28, "No space left on device")
+        return real(self, member, path, pwd)
+    monkeypatch.setattr(zipfile.ZipFile, "extract", failing)
+    with pytest.raises(archive.ArchiveError, match="No space left"):
+        archive.extract(native_fmu_dir / "Road.fmu", dest)
+    assert [p.name for p in dest.iterdir()] == ["note.json"]
+
+
+@pytest.mark.parametrize("why", ["a link inside", "a folder inside", "group-writable"])
+def test_a_folder_others_could_plant_in_takes_the_checked_path(tmp_path, why):
+    dest = tmp_path / "dest"
+    dest.mkdir(mode=0o700)
+    if why == "a link inside":
+        (dest / "lib").symlink_to(tmp_path)
+    elif why == "a folder inside":
+        (dest / "binaries").mkdir()
+    else:
+        os.chmod(dest, 0o770)
+    assert archive._plain_private(dest) is None

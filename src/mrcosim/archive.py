@@ -173,21 +173,34 @@ def extract(path, dest) -> Path:
     check_archive(path)
     dest = Path(dest)
     created = not dest.exists()
+    before = None
     new: list[Path] = []   # what this call made, parents before children
     try:
         dest.mkdir(parents=True, exist_ok=True)
+        before = _plain_private(dest)
         root = dest.resolve()
         with zipfile.ZipFile(path) as zf:
-            for info in zf.infolist():
-                target = (root / info.filename).resolve()
-                if target != root and root not in target.parents:   # a symlink already in dest, say
-                    raise ArchiveError(f"archive {path}: entry {info.filename!r} would be written outside {dest}")
-                new += [p for p in [*reversed(target.relative_to(root).parents), target.relative_to(root)]
-                        if p != Path(".") and not (root / p).exists()]
-                zf.extract(info, root)
+            if before is not None:
+                # Nothing in dest can lead elsewhere (no other user can write there, plain files only), the names
+                # are checked and zipfile writes no links: the per-entry resolve below, a third of the cost of
+                # extracting an FMU, can only find what it finds here (issue 17).
+                for info in zf.infolist():
+                    zf.extract(info, root)
+            else:
+                for info in zf.infolist():
+                    target = (root / info.filename).resolve()
+                    if target != root and root not in target.parents:   # a symlink already in dest, say
+                        raise ArchiveError(f"archive {path}: entry {info.filename!r} would be written outside "
+                                           f"{dest}")
+                    new += [p for p in [*reversed(target.relative_to(root).parents), target.relative_to(root)]
+                            if p != Path(".") and not (root / p).exists()]
+                    zf.extract(info, root)
     except BaseException as exc:
         if created:
             shutil.rmtree(dest, ignore_errors=True)
+        elif before is not None:   # all that is not one of the plain files found there is this call's
+            for name in set(os.listdir(dest)) - before:
+                _remove(dest / name)
         else:
             for rel in reversed(new):
                 _remove(root / rel)
@@ -198,6 +211,21 @@ def extract(path, dest) -> Path:
             raise ArchiveError(f"cannot extract archive {path}: {exc}") from None
         raise
     return dest
+
+
+def _plain_private(folder: Path) -> set[str] | None:
+    """The names in ``folder`` if no other user can write in it (this user's, not a link, no group or other
+    write bit) and it holds regular files only (no folder or link an entry could be written through); else None."""
+    try:
+        st = os.lstat(folder)
+        if not stat.S_ISDIR(st.st_mode) or st.st_uid != _uid() or st.st_mode & 0o022:
+            return None
+        names = os.listdir(folder)
+        if not all(stat.S_ISREG(os.lstat(folder / n).st_mode) for n in names):
+            return None
+    except OSError:
+        return None
+    return set(names)
 
 
 def extract_temp(path, prefix: str = "mrcosim-fmu-") -> Path:

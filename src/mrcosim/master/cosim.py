@@ -231,7 +231,7 @@ class Slave:
             self.unzipdir = str(self.path)
         else:
             try:   # checked and bounded, removed again if it fails (mrcosim.archive); reused in a scope
-                once = getattr(self.md.coSimulation, "canBeInstantiatedOnlyOncePerProcess", True)
+                once = getattr(getattr(self.md, "coSimulation", None), "canBeInstantiatedOnlyOncePerProcess", True)
                 self.unzipdir, self.release = unpacked.lease(self.path, shareable=not once)
             except ArchiveError as exc:
                 raise CoSimulationError(f"FMU '{self.name}': {exc}", self.name) from None
