@@ -19,10 +19,14 @@ def _positive_int(text: str) -> int:
 
 
 # When `mrcosim run` without --jobs starts workers (issue 17): a run costs about STEP_COST_S per macro step
-# in process (paper-table4: 15 runs of 10 000 steps in 10.4 s with --jobs 1, set-up, KPIs and writing
-# included), the engine about ENGINE_STARTUP_S before its first step (its 15.2 s on two workers). Workers
-# are started only when the estimated in-process time pays that start-up PAYS_OFF times over.
-STEP_COST_S = 70e-6
+# in process, the engine about ENGINE_STARTUP_S before its first step (paper-table4's 15.2 s on two workers
+# against 10.4 s with --jobs 1, measured with the Python master). Workers are started only when the
+# estimated in-process time pays that start-up PAYS_OFF times over. STEP_COST_S is the compiled engine's
+# (the default) whole run() per macro step, set-up, range checks and KPIs included, writing not (the parent
+# writes either way): tools/bench.py's "run(), compiled engine" row, paper-table4 seed 2, 10 s at 1 ms, 8.9-9.0
+# us of CPU per step for the three cases (the Python master's run() 13.7-14.8 in the same measurement;
+# docs/convergence.md, section 8). It was 70 us with the Python master, set-up and writing included.
+STEP_COST_S = 9e-6
 ENGINE_STARTUP_S = 4.0
 PAYS_OFF = 4
 
