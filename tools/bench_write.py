@@ -63,7 +63,7 @@ def main() -> None:
         writes, before = [], []
         for _ in range(args.repeat):
             t0 = time.process_time()
-            results.write_results(result, folder / "out")
+            results.write_results(result, folder / "out", plots=True)   # as make run writes them
             writes.append(time.process_time() - t0)
             t0 = time.process_time()
             for run in result.runs:
