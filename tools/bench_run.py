@@ -88,13 +88,16 @@ def main(argv=None) -> int:
     ap.add_argument("--fmu-dir", default=str(ROOT / "build" / "fmus" / "native"))
     args = ap.parse_args(argv)
     for row in bench_run(args.fmu_dir, max(1, args.repeat)):
-        print(f"run() {row['case']}: {row['cpu_us_per_step']:.1f} us CPU per step, {row['wall_us_per_step']:.1f} wall")
+        print(f"run() {row['case']}: {row['cpu_us_per_step']:.1f} us CPU per step, "
+              f"{row['wall_us_per_step']:.1f} wall")
     rows = bench_processes(args.fmu_dir, args.processes, args.plots)
     for row in rows:
-        print(f"mrcosim run (fuzzy, 10 s): {row['cpu_s']:.2f} s CPU, {row['wall_s']:.2f} s wall, load {row['load']:.1f}")
+        print(f"mrcosim run (fuzzy, 10 s): {row['cpu_s']:.2f} s CPU, {row['wall_s']:.2f} s wall, "
+              f"load {row['load']:.1f}")
     if rows:
         cpu, wall = [r["cpu_s"] for r in rows], [r["wall_s"] for r in rows]
-        print(f"mrcosim run: CPU {min(cpu):.2f}-{max(cpu):.2f} s, wall {min(wall):.2f}-{max(wall):.2f} s over {len(rows)}")
+        print(f"mrcosim run: CPU {min(cpu):.2f}-{max(cpu):.2f} s, wall {min(wall):.2f}-{max(wall):.2f} s "
+              f"over {len(rows)}")
     return 0
 
 

@@ -343,7 +343,8 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
     if out is not None:
         check_output(Path(out))
     from . import unpacked
-    with interruptible() as stop, unpacked.scope():   # each FMU extracted once for the range checks and every run
+    # unpacked.scope: each FMU extracted once for the range checks and every run (master/unpacked.py)
+    with interruptible() as stop, unpacked.scope():
         system, plans = prepare(scenario, fmu_dir)
         check_parameter_ranges(plans, checked)
         with output_lock(Path(out)) if out is not None else contextlib.nullcontext():
