@@ -165,3 +165,35 @@ def test_a_folder_others_could_plant_in_takes_the_checked_path(tmp_path, why):
     else:
         os.chmod(dest, 0o770)
     assert archive._plain_private(dest) is None
+
+
+# ----------------------------------------------------------------- fmpy's function table once per class
+
+@pytest.mark.parametrize("name", ["Road", "Vehicle"])
+def test_the_function_table_of_a_later_instance_is_fmpys_own(native_fmu_dir, name):
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from mrcosim.master.fmpyload import fast
+    md = read_model_description(str(native_fmu_dir / f"{name}.fmu"))
+    with unpacked.scope():
+        folder, end = unpacked.lease(native_fmu_dir / f"{name}.fmu")
+        try:
+            def make(cls):
+                return cls(guid=md.guid, unzipDirectory=folder, modelIdentifier=md.coSimulation.modelIdentifier,
+                           instanceName="t")
+            own, first, later = make(FMU2Slave), make(fast(FMU2Slave)), make(fast(FMU2Slave))
+            assert fast(FMU2Slave)._table is not None
+            for handle in (first, later):
+                assert list(handle._functions) == list(own._functions)
+                for fn, f in handle._functions.items():
+                    g = own._functions[fn]
+                    assert (f.argnames, f.argtypes, f.restype) == (g.argnames, g.argtypes, g.restype), fn
+            later.instantiate()   # and it works: a whole instance through the table
+            later.setupExperiment(startTime=0.0)
+            later.enterInitializationMode()
+            later.exitInitializationMode()
+            later.doStep(currentCommunicationPoint=0.0, communicationStepSize=1e-3)
+            later.terminate()
+            later.freeInstance()
+        finally:
+            end()

@@ -143,6 +143,7 @@ from fmpy.fmi3 import FMU3Slave, fmi3Boolean, fmi3Float64
 
 from ..archive import ArchiveError
 from . import unpacked
+from .fmpyload import fast   # fmpy's function table once per class
 from ..physics.limits import INT32_MAX, INT32_MIN
 from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
 from .ssp import SystemStructure
@@ -334,8 +335,8 @@ class Fmi2Instance:
 
     def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
         md = slave.md
-        self.handle = FMU2Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
-                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
+        self.handle = fast(FMU2Slave)(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
+                                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
         self.slave = slave
         self.component = None   # the instance pointer (c_void_p), once instantiated
 
@@ -419,8 +420,8 @@ class Fmi3Instance(Fmi2Instance):
 
     def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
         md = slave.md
-        self.handle = FMU3Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
-                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
+        self.handle = fast(FMU3Slave)(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
+                                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
         self.slave = slave
         self.component = None
         self._times = (0.0, None)
