@@ -23,9 +23,9 @@ def _positive_int(text: str) -> int:
 # against 10.4 s with --jobs 1, measured with the Python master). Workers are started only when the
 # estimated in-process time pays that start-up PAYS_OFF times over. STEP_COST_S is the compiled engine's
 # (the default) whole run() per macro step, set-up, range checks and KPIs included, writing not (the parent
-# writes either way): tools/bench.py's "run(), compiled engine" row, paper-table4 seed 2, 10 s at 1 ms, 8.9-9.0
-# us of CPU per step for the three cases (the Python master's run() 13.7-14.8 in the same measurement;
-# docs/convergence.md, section 8). It was 70 us with the Python master, set-up and writing included.
+# writes either way): tools/bench.py's "run(), compiled engine" row, in CPU seconds as tools/bench_run.py
+# gives it, paper-table4 seed 2, 10 s at 1 ms: 7.8-9.0 us per step for the three cases (main's run() 13.7-15.9
+# in the same measurements; docs/convergence.md, section 8). It was 70 us with the Python master and writing.
 STEP_COST_S = 9e-6
 ENGINE_STARTUP_S = 4.0
 PAYS_OFF = 4
