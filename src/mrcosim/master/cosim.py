@@ -161,7 +161,9 @@ from fmpy.fmi2 import FMU2Model, FMU2Slave, fmi2CallbackFunctions, fmi2EventInfo
 from fmpy.fmi2 import calloc, free
 from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3Boolean, fmi3Float64
 
-from ..archive import ArchiveError, extract_temp
+from ..archive import ArchiveError
+from . import unpacked
+from .fmpyload import fast   # fmpy's function table once per class
 from ..physics.limits import INT32_MAX, INT32_MIN
 from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
 from .me import MeError, MeSolver, MeSystem, Transfer, transfer_order
@@ -216,6 +218,7 @@ class Slave:
     logged: int = 0     # messages received so far (``messages`` keeps the last 50)
     choices: dict = field(default_factory=dict)   # selector -> names of codes 1, 2, ... (spec.SELECTOR_TYPE)
     interface: str = "cs"   # "cs": co-simulation; "me": Model Exchange, integrated by the master (master/me.py)
+    release: object = None   # ends the lease of ``unzipdir`` (master/unpacked.py)
 
     def load(self):
         """Read the model description of ``path``: an FMU file, or an FMU's unpacked folder."""
@@ -256,8 +259,9 @@ class Slave:
         if self.path.is_dir():
             self.unzipdir = str(self.path)
         else:
-            try:   # checked and bounded, removed again if it fails (mrcosim.archive)
-                self.unzipdir = str(extract_temp(self.path))
+            try:   # checked and bounded, removed again if it fails (mrcosim.archive); reused in a scope
+                once = getattr(getattr(self.md, "coSimulation", None), "canBeInstantiatedOnlyOncePerProcess", True)
+                self.unzipdir, self.release = unpacked.lease(self.path, shareable=not once)
             except ArchiveError as exc:
                 raise CoSimulationError(f"FMU '{self.name}': {exc}", self.name) from None
         self.fmu = fmu_instance(self, self.unzipdir)
@@ -321,6 +325,10 @@ class Slave:
         if self.fmu is not None:
             self.fmu.close()
             self.fmu = None
+        if self.release is not None:   # a lease (master/unpacked.py): removed or kept for the next instance
+            self.release()
+            self.release = None
+            self.unzipdir = None
         if self.unzipdir is not None and self.unzipdir != str(self.path):
             # one extracted folder per instance (about 1.1 MB for ours), nobody else removes it;
             # the FMU's libraries stay mapped, so on Linux the folder can go while they are loaded.
@@ -355,8 +363,8 @@ class Fmi2Instance:
 
     def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
         md = slave.md
-        self.handle = FMU2Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
-                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
+        self.handle = fast(FMU2Slave)(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
+                                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
         self.slave = slave
         self.component = None   # the instance pointer (c_void_p), once instantiated
 
@@ -440,8 +448,8 @@ class Fmi3Instance(Fmi2Instance):
 
     def __init__(self, slave: Slave, unzipdir: str, guid: str | None = None):
         md = slave.md
-        self.handle = FMU3Slave(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
-                                modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
+        self.handle = fast(FMU3Slave)(guid=md.guid if guid is None else guid, unzipDirectory=unzipdir,
+                                      modelIdentifier=md.coSimulation.modelIdentifier, instanceName=slave.name)
         self.slave = slave
         self.component = None
         self._times = (0.0, None)
