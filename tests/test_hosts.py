@@ -5,9 +5,20 @@ Every case of scenarios/paper-table4.toml and scenarios/controllers.toml exporte
 each host reads back the selections of the case (the selectors travel as Integer codes,
 mrcosim.spec.SELECTOR_TYPE). KPIs are held to 1 % of our master's on the same archive (``jacobi``, the
 scenarios' coupling); the Controller's current has no direct feedthrough, so no host has a loop to
-solve. libcosim's master is our ``jacobi-transfer``: equal on every sample.
-fmu-manipulation-toolbox 2.0 applies no ParameterBinding (its SSP reader takes Components and
-Connections only): xfail strict, so the day it does, the test says so.
+solve. Where a host's master is one of our couplings, every sample is held to 1e-9 of the signal's
+range (docs/exchange.md, "Which of our couplings each host is"):
+- libcosim: ``jacobi-transfer`` (bit for bit);
+- OMSimulator, classic API and Python API with the archive's step: ``jacobi``, every output on every
+  sample but the first row, where OMSimulator writes the direct-feedthrough outputs before their inputs
+  were set (the Vehicle's acceleration with a zero damper force);
+- ecos: ``jacobi-transfer`` for every output without direct feedthrough; ecos reads the
+  direct-feedthrough outputs once more after setting the inputs of the next step, so those are observed
+  later than any of our couplings records them;
+- the toolbox container built from ``mrcosim export-toolbox``'s assembly: ``jacobi-transfer`` in its
+  KPIs (its container's parallel mode), within 1e-6.
+The OMSimulator Python API without the step call ignores the archive's step (asserted, so the day it
+reads it, the test says so). fmu-manipulation-toolbox 2.0 applies no ParameterBinding from an SSP (its
+SSP reader takes Components and Connections only): xfail strict, so the day it does, the test says so.
 
 Default run: the selections of one case per scenario (0.01 s), the KPIs of paper-table4/fuzzy over
 2 s; ``MRCOSIM_ALL_HOST_CASES=1`` takes every case; ``-m slow`` every case over the full 10 s.
@@ -30,7 +41,7 @@ SCENARIOS = ("paper-table4", "controllers")
 CASES = [(s, c.name) for s in SCENARIOS for c in load_scenario(REPO / "scenarios" / f"{s}.toml").cases]
 QUICK = {("paper-table4", "fuzzy"), ("controllers", "skyhook_onoff")}
 KPI_KEYS = ("rms_body_acceleration", "rms_suspension_deflection", "rms_tyre_deflection")
-HOSTS = ("omsimulator", "omsimulator-python", "ecos")
+HOSTS = ("omsimulator", "omsimulator-python", "omsimulator-python-step", "ecos")
 STOP, SEED = 2.0, 2
 
 
@@ -135,3 +146,103 @@ def test_libcosim_applies_the_selections_and_equals_our_jacobi_transfer(archive,
     agreement = compare(run, mine)
     assert agreement.time_max_abs == 0.0 and max(agreement.max_abs.values()) <= 1e-9
     assert np.ptp(mine.columns["Controller.current"]) > 0.01   # an active law: not a trivial match
+
+
+def _feedthrough(native_fmu_dir) -> set[str]:
+    """Outputs with a direct feedthrough (ModelStructure dependencies), ``Component.variable``."""
+    from fmpy import read_model_description
+    out = set()
+    for name in ("Road", "Vehicle", "Damper", "Controller"):
+        md = read_model_description(str(native_fmu_dir / f"{name}.fmu"))
+        out |= {f"{name}.{u.variable.name}" for u in md.outputs if u.dependencies}
+    return out
+
+
+def _samples_off(host_columns, mine, signals) -> dict[str, tuple[float, int]]:
+    """Per signal: the largest |host - ours| / range(ours) and the number of samples above 1e-9 of it."""
+    assert len(host_columns["time"]) == len(mine["time"]), "not the same samples"
+    assert np.max(np.abs(host_columns["time"] - mine["time"])) <= 1e-9
+    out = {}
+    for s in signals:
+        d = np.abs(host_columns[s] - mine[s]) / (np.ptp(mine[s]) or 1.0)
+        out[s] = (float(d.max()), int(np.sum(d > 1e-9)))
+    return out
+
+
+@pytest.mark.parametrize("host", ("omsimulator", "omsimulator-python-step"))
+@pytest.mark.parametrize("scenario,case", sorted(QUICK))
+def test_omsimulator_master_is_our_jacobi_on_every_sample(archive, native_fmu_dir, host, scenario, case):
+    _need(host)
+    path = archive(scenario, case)
+    run, mine = run_host(host, path, STOP), run_ours(path, coupling="jacobi").columns
+    signals = [s for s in mine if s != "time"]
+    later = _samples_off({k: v[1:] for k, v in run.columns.items()}, {k: v[1:] for k, v in mine.items()}, signals)
+    assert all(n == 0 for _, n in later.values()), later
+    states = [s for s in signals if s not in _feedthrough(native_fmu_dir)]
+    first = _samples_off({k: v[:1] for k, v in run.columns.items()}, {k: v[:1] for k, v in mine.items()}, states)
+    assert all(n == 0 for _, n in first.values()), first
+    assert run.messages == []
+
+
+@pytest.mark.parametrize("scenario,case", sorted(QUICK))
+def test_ecos_master_is_our_jacobi_transfer_on_every_sample_of_every_state(archive, native_fmu_dir, scenario,
+                                                                          case):
+    _need("ecos")
+    path = archive(scenario, case)
+    run, mine = run_host("ecos", path, STOP), run_ours(path, coupling="jacobi-transfer").columns
+    states = [s for s in mine if s != "time" and s not in _feedthrough(native_fmu_dir)]
+    assert {"Vehicle.body_velocity", "Vehicle.suspension_deflection", "Controller.current"} <= set(states)
+    off = _samples_off(run.columns, mine, states)
+    assert all(n == 0 for _, n in off.values()), off
+    assert np.ptp(mine["Controller.current"]) > 0.01   # an active law: not a trivial match
+
+
+def test_omsimulator_python_api_ignores_the_archive_step(archive):
+    """controllers.toml steps at 0.25 ms; the Python API (SSP(path).instantiate()) runs it at OMSimulator's
+    default --stepSize of 1 ms: its SSD reader does not read the DefaultExperiment's annotations."""
+    _need("omsimulator-python")
+    path = archive("controllers", "skyhook_onoff", stop=0.02, system_outputs=False)
+    assert read_ssp_step(path) == 0.00025
+    steps = {h: float(np.median(np.diff(run_host(h, path, 0.02).columns["time"])))
+             for h in ("omsimulator-python", "omsimulator-python-step")}
+    assert steps == pytest.approx({"omsimulator-python": 0.001, "omsimulator-python-step": 0.00025}, rel=1e-9)
+
+
+def read_ssp_step(path) -> float:
+    content = read_ssp(path)
+    try:
+        return float(content.experiment["step"])
+    finally:
+        remove(content)
+
+
+@pytest.mark.parametrize("scenario,case", sorted(QUICK))
+def test_toolbox_container_from_our_assembly_runs_the_case(archive, scenario, case):
+    """The workaround for the toolbox's dropped bindings: the assembly JSON of ``mrcosim export-toolbox``
+    carries them as container start values. The FMUs log the selections they run; the container's parallel
+    mode is our jacobi-transfer (KPIs within 1e-6; measured 1e-11)."""
+    _need("toolbox")
+    path = archive(scenario, case)
+    run = run_host("toolbox-assembly", path, STOP)
+    bound = _bound_codes(path)
+    assert {k: run.selections.get(k) for k in bound} == bound
+    mine = run_ours(path, coupling="jacobi-transfer").kpis
+    off = {k: run.kpis[k] / mine[k] - 1.0 for k in KPI_KEYS}
+    assert all(abs(v) <= 1e-6 for v in off.values()), off
+    assert np.ptp(run.columns["Controller.current"]) > 0.01
+
+
+@pytest.mark.parametrize("host", ("libcosim", "ecos"))
+def test_system_connectors_are_still_refused_so_they_stay_opt_in(archive, host):
+    """Why ``export-ssp --system-outputs`` is not the default: libcosim 0.0.6 and ecos 0.7.2 (the newest
+    releases) refuse an archive with connections to the System. The day one loads it, this fails: then
+    the default can change."""
+    _need(host)
+    path = archive("paper-table4", "fuzzy", stop=0.01, system_outputs=True)
+    if host == "libcosim":
+        from mrcosim.exchange.libcosim import LibcosimError, run_libcosim
+        with pytest.raises(LibcosimError, match="No such node"):
+            run_libcosim(path)
+    else:
+        with pytest.raises(RuntimeError, match="No element named: Road"):
+            run_host("ecos", path, 0.01)

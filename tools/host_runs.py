@@ -6,6 +6,10 @@ the third-party hosts (mrcosim.exchange.hosts) and in our master; one JSON line 
 Per line: the selections the host read back and those the archive binds, our KPIs (``jacobi``, the
 scenarios' coupling) next to the host's, the relative KPI differences, the largest sample difference
 per signal against our ``jacobi`` and ``jacobi-transfer`` runs, and the warning/error lines counted.
+``same_as``: the coupling the host's master is (docs/exchange.md, "Which of our couplings each host is")
+and, against it, the largest sample difference relative to the signal's range and the number of samples
+above 1e-9 of it, over the signals that coupling defines for that host (``compared``: all, or the
+outputs without direct feedthrough for ecos; OMSimulator's first row is left out, see the doc).
 """
 from __future__ import annotations
 
@@ -25,6 +29,17 @@ from mrcosim.exchange.ssp_export import export_ssp, read_ssp, remove
 from mrcosim.master.scenario import load_scenario
 
 KPI_KEYS = ("rms_body_acceleration", "rms_suspension_deflection", "rms_tyre_deflection")
+SAME_AS = {"omsimulator": "jacobi", "omsimulator-python-step": "jacobi", "ecos": "jacobi-transfer",
+           "toolbox-assembly": "jacobi-transfer"}
+
+
+def feedthrough(fmus: Path) -> set[str]:
+    from fmpy import read_model_description
+    out = set()
+    for name in ("Road", "Vehicle", "Damper", "Controller"):
+        md = read_model_description(str(fmus / f"{name}.fmu"))
+        out |= {f"{name}.{u.variable.name}" for u in md.outputs if u.dependencies}
+    return out
 
 
 def main(argv=None) -> int:
@@ -61,6 +76,7 @@ def _runs(args, fmus: Path, out: Path) -> int:
                      if k.split(".", 1)[1] in content.parameters.get(k.split(".")[0], {})}
             remove(content)
             ours = {c: run_ours(ssp, coupling=c) for c in ("jacobi", "jacobi-transfer")}
+            direct = feedthrough(fmus)
             for host in args.hosts.split(","):
                 why = available(host)
                 row = {"scenario": scenario, "case": case.name, "host": host, "stop_time": args.stop_time}
@@ -72,17 +88,35 @@ def _runs(args, fmus: Path, out: Path) -> int:
                 except RuntimeError as exc:
                     print(json.dumps({**row, "failed": str(exc)[-400:]}), flush=True)
                     continue
+                row["message_lines"] = run.messages[:5]
                 row["selections"] = {k: run.selections.get(k) for k in bound}
                 row["bound"] = bound
                 row["kpis"] = {k: run.kpis.get(k) for k in KPI_KEYS}
                 row["ours"] = {k: ours["jacobi"].kpis[k] for k in KPI_KEYS}
                 row["relative"] = {k: run.kpis[k] / ours["jacobi"].kpis[k] - 1.0 for k in KPI_KEYS if k in run.kpis}
+                row["relative_vs_jacobi_transfer"] = {k: run.kpis[k] / ours["jacobi-transfer"].kpis[k] - 1.0
+                                                      for k in KPI_KEYS if k in run.kpis}
                 for c, mine in ours.items():
                     n = min(len(mine.columns["time"]), len(run.columns["time"]))
                     diffs = {s: float(np.max(np.abs(run.columns[s][:n] - mine.columns[s][:n])))
                              for s in mine.columns if s != "time" and s in run.columns}
                     worst = max(diffs, key=diffs.get)
                     row[f"max_sample_diff_vs_{c}"] = [worst, diffs[worst]]
+                same = SAME_AS.get(host)
+                if same:
+                    mine = ours[same].columns
+                    first = 1 if host.startswith("omsimulator") else 0
+                    signals = [x for x in mine if x != "time" and x in run.columns
+                               and not (host == "ecos" and x in direct)]
+                    n = min(len(mine["time"]), len(run.columns["time"]))
+                    rel = {x: np.abs(run.columns[x][first:n] - mine[x][first:n]) / (np.ptp(mine[x][:n]) or 1.0)
+                           for x in signals}
+                    worst = max(rel, key=lambda x: rel[x].max())
+                    row["same_as"] = {"coupling": same, "compared": "outputs without feedthrough" if host == "ecos"
+                                      else "all outputs", "worst": [worst, float(rel[worst].max())],
+                                      "samples_over_1e-9": int(sum(np.sum(v > 1e-9) for v in rel.values())),
+                                      "samples": n - first, "time_diff": float(np.max(np.abs(
+                                          run.columns["time"][:n] - mine["time"][:n])))}
                 row["messages"] = len(run.messages)
                 print(json.dumps(row), flush=True)
     return 0

@@ -1,4 +1,5 @@
-"""``mrcosim export-ssp``, ``mrcosim libcosim``, ``mrcosim export-container``, ``mrcosim validate``."""
+"""``mrcosim export-ssp``, ``mrcosim export-toolbox``, ``mrcosim libcosim``, ``mrcosim export-container``,
+``mrcosim validate``."""
 from __future__ import annotations
 
 import json
@@ -25,6 +26,26 @@ def cmd_export_ssp(args) -> int:
     except _user_errors() as exc:
         raise UserError(str(exc)) from None
     print(f"wrote {path}")
+    return 0
+
+
+def cmd_export_toolbox(args) -> int:
+    import shutil
+    from ..archive import scratch_dir
+    from ..errors import UserError
+    from .ssp_export import export_ssp
+    from .toolbox import toolbox_assembly
+    scratch = scratch_dir("mrcosim-toolbox-")
+    try:
+        ssp = export_ssp(args.scenario, args.case, out=scratch / "case.ssp", seed=args.seed, fmu_dir=args.fmu_dir,
+                         overrides=args.set, stop_time=args.stop_time)
+        path = toolbox_assembly(ssp, args.out)
+    except _user_errors() as exc:
+        raise UserError(str(exc)) from None
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    print(f"wrote {path} and its FMUs; build the container with: "
+          f"fmucontainer -container {path.name} -fmu-directory {path.parent}")
     return 0
 
 
@@ -100,6 +121,17 @@ def register(sub) -> None:
                    help="the recorded signals as output connectors of the System (for fmu-manipulation-toolbox's "
                         "container; libcosim refuses such an archive)")
     p.set_defaults(func=cmd_export_ssp)
+
+    p = sub.add_parser("export-toolbox", help="one scenario case as an fmu-manipulation-toolbox assembly (JSON + FMUs) "
+                                              "whose container keeps the case's parameter values")
+    p.add_argument("scenario", help="scenario TOML file")
+    p.add_argument("--case", required=True, help="case name")
+    p.add_argument("--seed", type=int, help="Road seed (default: the scenario's first seed, if any)")
+    p.add_argument("--out", required=True, help="output folder (new or without the files it writes)")
+    p.add_argument("--stop-time", type=float, help="s, replaces the scenario's stop time")
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
+    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
+    p.set_defaults(func=cmd_export_toolbox)
 
     p = sub.add_parser("libcosim", help="run an .ssp in libcosim (Open Simulation Platform), write results.csv")
     p.add_argument("ssp", help=".ssp archive (e.g. from `mrcosim export-ssp`)")
