@@ -90,7 +90,12 @@ def test_native_variables_are_the_python_flavours(fmu_dirs, name):
     assert _variable_rows(native)[:len(rows)] == rows
     assert [v.name for v in native.modelVariables[len(rows):]] == [v.name for v in SPECS[name].me_variables]
     deps = lambda md: [(u.variable.name, [d.name for d in (u.dependencies or [])]) for u in md.outputs]
-    assert deps(native) == deps(python)
+    # native: plus every continuous state for an output that is not one (Model Exchange's knowns)
+    states = [s.name for s in SPECS[name].me.states]
+    native_deps = [(out, [d for d in ds if d not in states]) for out, ds in deps(native)]
+    assert native_deps == deps(python)
+    for out, ds in deps(native):
+        assert [d for d in ds if d in states] == ([] if out in states else states), out
     initial = lambda md: [(u.variable.name, [d.name for d in (u.dependencies or [])]) for u in md.initialUnknowns]
     locals_ = [(v.name, []) for v in SPECS[name].me_variables if v.causality == "local"]
     assert initial(native) == initial(python) + locals_

@@ -61,8 +61,13 @@ class MEInstance:
             else:
                 self.fmu.setReal([self.vr[key]], [value])
         self.fmu.exitInitializationMode()
-        if interface == "me":
-            self.event = self.fmu.newDiscreteStates()
+        if interface == "me":   # the initial event iteration, as FMI 2.0 section 3.2.3 has a host do it
+            self.iterations = 0
+            while True:
+                self.event = self.fmu.newDiscreteStates()
+                self.iterations += 1
+                if not self.event[0] or self.iterations == 10:
+                    break
             self.fmu.enterContinuousTimeMode()
         self.nx = len(self.md.derivatives)
 
@@ -425,3 +430,84 @@ def test_nonfinite_input_refuses_the_derivatives_naming_it(me, name):
     with pytest.raises(FMICallException):
         inst.derivatives() if inst.nx else inst.fmu.enterEventMode() or inst.fmu.newDiscreteStates()
     assert f"input '{first}' is nan at t = 0 s" in inst.errors()[-1]
+
+
+# ------------------------------------------------------------------ events
+
+def _event_iteration(fmu) -> list[tuple]:
+    """fmi2NewDiscreteStates until no further iteration is needed: (needed, next defined, next time) each."""
+    out = []
+    for _ in range(10):
+        info = fmu.newDiscreteStates()
+        needed, _, _, _, defined, next_time = info
+        out.append((bool(needed), bool(defined), next_time))
+        if not needed:
+            return out
+    raise AssertionError(f"no end to the event iteration: {out}")
+
+
+def test_controller_sample_is_two_event_iterations_at_each_period(me):
+    """Output first (newDiscreteStatesNeeded), then the inputs: the law sees what the new current made."""
+    period = 0.002
+    inst = me("Controller", {"variant": list(SPECS["Controller"].variants).index("skyhook_continuous") + 1,
+                             "sample_period": period})
+    assert inst.iterations == 2 and inst.event[4] and inst.event[5] == period   # the sample at t0: two iterations
+    fmu = inst.fmu
+    for k in range(1, 4):
+        fmu.enterEventMode()
+        fmu.setTime(k * period)
+        inst.set(body_velocity=0.1 * k, suspension_velocity=-0.2)
+        steps = _event_iteration(fmu)
+        assert [s[0] for s in steps] == [True, False]
+        assert steps[-1][1] and steps[-1][2] == pytest.approx((k + 1) * period, rel=0, abs=1e-15)
+        fmu.enterContinuousTimeMode()
+    fmu.enterEventMode()
+    fmu.setTime(3.5 * period)     # an event between samples (another FMU's): nothing to do
+    assert _event_iteration(fmu) == [(False, True, pytest.approx(4 * period, rel=0, abs=1e-15))]
+
+
+def test_road_bump_time_events_at_its_ends(me):
+    d = SPECS["Road"].defaults()
+    inst = me("Road", {"profile": list(SPECS["Road"].variants).index("bump") + 1})
+    start, end = ((d["bump.position"] + x - d["start_distance"]) / d["speed"] for x in (0.0, d["bump.length"]))
+    assert inst.event[4] and inst.event[5] == start
+    fmu = inst.fmu
+    fmu.enterEventMode()
+    fmu.setTime(start)
+    assert _event_iteration(fmu)[-1][1:] == (True, end)
+    fmu.enterContinuousTimeMode()
+    fmu.enterEventMode()
+    fmu.setTime(end)
+    assert _event_iteration(fmu)[-1][1] is False   # nothing after the bump
+
+
+def test_actuator_time_event_at_each_level(me):
+    d = SPECS["Actuator"].defaults()
+    levels = len(d["currents"].split())
+    duration = d["cycles_per_level"] / d["frequency"]
+    inst = me("Actuator")
+    fmu = inst.fmu
+    assert inst.event[4] and inst.event[5] == duration
+    for k in range(1, levels):
+        fmu.enterEventMode()
+        fmu.setTime(k * duration)
+        last = _event_iteration(fmu)[-1]
+        assert last[1:] == ((True, (k + 1) * duration) if k + 1 < levels else (False, last[2]))
+        fmu.enterContinuousTimeMode()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_state_of_one_interface_is_refused_by_the_other(me, name):
+    """A serialized co-simulation state (stepComplete) is no Model Exchange state, and the reverse."""
+    for source, target, says in ((me(name, interface="cs"), me(name),
+                                  "state stepComplete, which a Model Exchange instance has not"),
+                                 (me(name), me(name, interface="cs"),
+                                  "state continuousTimeMode, which a co-simulation instance has not")):
+        state = source.fmu.getFMUstate()
+        data = source.fmu.serializeFMUstate(state)
+        source.fmu.freeFMUstate(state)
+        restored = target.fmu.deSerializeFMUstate(data)
+        with pytest.raises(FMICallException, match="error"):
+            target.fmu.setFMUstate(restored)
+        assert says in target.errors()[-1]
+        target.fmu.freeFMUstate(restored)

@@ -230,11 +230,16 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
     structure = SubElement(root, "ModelStructure")
     outputs = [v for v in variables if v.causality == "output"]
     outs = SubElement(structure, "Outputs")
+    state_names = [state.name for state in states]
     for var in outputs:
-        deps = " ".join(str(index[d]) for d in var.depends_on)
+        # Model Exchange's knowns include the states: an output that is not itself a state may depend on
+        # any of them (the union over the variants, as for the inputs); co-simulation ignores them
+        known = list(var.depends_on) + ([n for n in state_names] if var.name not in state_names else [])
+        known = sorted(known, key=index.__getitem__)
+        deps = " ".join(str(index[d]) for d in known)
         attrs = {"index": str(index[var.name]), "dependencies": deps}
         if deps:
-            attrs["dependenciesKind"] = " ".join("dependent" for _ in var.depends_on)
+            attrs["dependenciesKind"] = " ".join("dependent" for _ in known)
         SubElement(outs, "Unknown", attrs)
     if states:   # no dependencies attribute: a derivative may depend on every state and input
         ders = SubElement(structure, "Derivatives")
