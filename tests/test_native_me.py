@@ -511,3 +511,59 @@ def test_state_of_one_interface_is_refused_by_the_other(me, name):
             target.fmu.setFMUstate(restored)
         assert says in target.errors()[-1]
         target.fmu.freeFMUstate(restored)
+
+
+# ------------------------------------------------------------------ fmusim (Reference-FMUs' host)
+
+FMUSIM_CASES = {   # FMU: (start values, inputs name -> (a, b) of a + b*t, compared variables, CVODE limit)
+    "Road": ({}, {}, ("road_height", "road_velocity"), 0.0),
+    "Actuator": ({"cycles_per_level": "1"}, {}, ("suspension_deflection", "current"), 0.0),
+    "Controller": ({"variant": "5"}, {"body_velocity": (0.1, 2.0), "suspension_velocity": (-0.1, 1.5)},
+                   ("current",), 0.0),
+    "Vehicle": ({}, {"road_height": (0.01, 0.0), "damper_force": (50.0, 0.0)},
+                ("body_displacement", "wheel_displacement"), 1e-5),
+    "Damper": ({"variant": "2", "max_internal_step": "1e-6"},
+               {"suspension_deflection": (0.0, 0.05), "suspension_velocity": (0.05, 0.0), "current": (0.2, 0.0)},
+               ("bouc_wen.z", "bouc_wen.y", "bouc_wen.u"), 1e-3),
+}
+
+
+def _fmusim(path: Path, interface: str, extra, start: dict, inputs: Path | None, out: Path, names) -> np.ndarray:
+    from mrcosim.exchange.hosts import FMUSIM
+    cmd = [str(FMUSIM), "--interface-type", interface, "--stop-time", "0.3", "--output-interval", "0.001",
+           "--output-file", str(out), *extra]
+    for name in names:
+        cmd += ["--output-variable", name]
+    for key, value in start.items():
+        cmd += ["--start-value", key, value]
+    if inputs:
+        cmd += ["--input-file", str(inputs)]
+    import subprocess
+    done = subprocess.run([*cmd, str(path)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, (done.stdout + done.stderr)[-2000:]
+    return np.genfromtxt(out, delimiter=",", names=True, deletechars="")
+
+
+@pytest.mark.parametrize("name", list(FMUSIM_CASES))
+def test_fmusim_runs_model_exchange_to_the_cosimulation_result(native_fmu_dir, tmp_path, name):
+    """fmusim --interface-type me (CVODE, rtol 1e-8) against its own --interface-type cs: the functions of
+    time and the sampled Controller bit for bit, the ODEs within their limit (tools/me_fmusim.py: more)."""
+    from mrcosim.exchange.hosts import FMUSIM
+    if not FMUSIM.is_file():
+        pytest.skip(f"fmusim not found at {FMUSIM} (../shared/hosts/README.md)")
+    start, inputs, names, limit = FMUSIM_CASES[name]
+    signal = None
+    if inputs:
+        signal = tmp_path / "in.csv"
+        rows = ["time," + ",".join(inputs)]
+        rows += [",".join([repr(k * 1e-3)] + [repr(a + b * k * 1e-3) for a, b in inputs.values()]) for k in range(301)]
+        signal.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    path = _fmu(native_fmu_dir, name)
+    cs = _fmusim(path, "cs", [], start, signal, tmp_path / "cs.csv", names)
+    me_result = _on_grid(_fmusim(path, "me", ["--solver", "cvode", "--tolerance", "1e-8"], start, signal,
+                                 tmp_path / "me.csv", names), cs["time"])
+    worst = max(float(np.max(np.abs(me_result[n] - cs[n]))) / (float(np.ptp(cs[n])) or 1.0) for n in names)
+    print(f"ME-FMUSIM {name}: CVODE rtol 1e-8 vs CS: {worst:.3g}")
+    if name == "Controller":
+        assert np.ptp(cs["current"]) > 0
+    assert worst <= limit
