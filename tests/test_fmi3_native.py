@@ -130,6 +130,10 @@ def test_fmi3_sources_name_what_to_compile(unzipped, name):
     files = [f.get("name") for f in root.iter("SourceFile")]
     assert "fmi3_cs.c" in files and "model.c" in files and "fmi2_cs.c" not in files   # fmi3_cs.c includes it
     assert all((Path(directory) / "sources" / f).is_file() for f in files)
+    # the Model Exchange layers: shipped, and each included by its version's co-simulation file, never compiled
+    for included, by in (("fmi3_me.c", "fmi3_cs.c"), ("fmi2_me.c", "fmi2_cs.c")):
+        assert included not in files and (Path(directory) / "sources" / included).is_file()
+        assert f'#include "{included}"' in (Path(directory) / "sources" / by).read_text(encoding="utf-8")
 
 
 def test_fmi3_rebuild_is_byte_identical(native_fmi3_fmu_dir, tmp_path):
