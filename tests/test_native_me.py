@@ -61,8 +61,13 @@ class MEInstance:
             else:
                 self.fmu.setReal([self.vr[key]], [value])
         self.fmu.exitInitializationMode()
-        if interface == "me":
-            self.event = self.fmu.newDiscreteStates()
+        if interface == "me":   # the initial event iteration, as FMI 2.0 section 3.2.3 has a host do it
+            self.iterations = 0
+            while True:
+                self.event = self.fmu.newDiscreteStates()
+                self.iterations += 1
+                if not self.event[0] or self.iterations == 10:
+                    break
             self.fmu.enterContinuousTimeMode()
         self.nx = len(self.md.derivatives)
 
@@ -425,3 +430,140 @@ def test_nonfinite_input_refuses_the_derivatives_naming_it(me, name):
     with pytest.raises(FMICallException):
         inst.derivatives() if inst.nx else inst.fmu.enterEventMode() or inst.fmu.newDiscreteStates()
     assert f"input '{first}' is nan at t = 0 s" in inst.errors()[-1]
+
+
+# ------------------------------------------------------------------ events
+
+def _event_iteration(fmu) -> list[tuple]:
+    """fmi2NewDiscreteStates until no further iteration is needed: (needed, next defined, next time) each."""
+    out = []
+    for _ in range(10):
+        info = fmu.newDiscreteStates()
+        needed, _, _, _, defined, next_time = info
+        out.append((bool(needed), bool(defined), next_time))
+        if not needed:
+            return out
+    raise AssertionError(f"no end to the event iteration: {out}")
+
+
+def test_controller_sample_is_two_event_iterations_at_each_period(me):
+    """Output first (newDiscreteStatesNeeded), then the inputs: the law sees what the new current made."""
+    period = 0.002
+    inst = me("Controller", {"variant": list(SPECS["Controller"].variants).index("skyhook_continuous") + 1,
+                             "sample_period": period})
+    assert inst.iterations == 2 and inst.event[4] and inst.event[5] == period   # the sample at t0: two iterations
+    fmu = inst.fmu
+    for k in range(1, 4):
+        fmu.enterEventMode()
+        fmu.setTime(k * period)
+        inst.set(body_velocity=0.1 * k, suspension_velocity=-0.2)
+        steps = _event_iteration(fmu)
+        assert [s[0] for s in steps] == [True, False]
+        assert steps[-1][1] and steps[-1][2] == pytest.approx((k + 1) * period, rel=0, abs=1e-15)
+        fmu.enterContinuousTimeMode()
+    fmu.enterEventMode()
+    fmu.setTime(3.5 * period)     # an event between samples (another FMU's): nothing to do
+    assert _event_iteration(fmu) == [(False, True, pytest.approx(4 * period, rel=0, abs=1e-15))]
+
+
+def test_road_bump_time_events_at_its_ends(me):
+    d = SPECS["Road"].defaults()
+    inst = me("Road", {"profile": list(SPECS["Road"].variants).index("bump") + 1})
+    start, end = ((d["bump.position"] + x - d["start_distance"]) / d["speed"] for x in (0.0, d["bump.length"]))
+    assert inst.event[4] and inst.event[5] == start
+    fmu = inst.fmu
+    fmu.enterEventMode()
+    fmu.setTime(start)
+    assert _event_iteration(fmu)[-1][1:] == (True, end)
+    fmu.enterContinuousTimeMode()
+    fmu.enterEventMode()
+    fmu.setTime(end)
+    assert _event_iteration(fmu)[-1][1] is False   # nothing after the bump
+
+
+def test_actuator_time_event_at_each_level(me):
+    d = SPECS["Actuator"].defaults()
+    levels = len(d["currents"].split())
+    duration = d["cycles_per_level"] / d["frequency"]
+    inst = me("Actuator")
+    fmu = inst.fmu
+    assert inst.event[4] and inst.event[5] == duration
+    for k in range(1, levels):
+        fmu.enterEventMode()
+        fmu.setTime(k * duration)
+        last = _event_iteration(fmu)[-1]
+        assert last[1:] == ((True, (k + 1) * duration) if k + 1 < levels else (False, last[2]))
+        fmu.enterContinuousTimeMode()
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_state_of_one_interface_is_refused_by_the_other(me, name):
+    """A serialized co-simulation state (stepComplete) is no Model Exchange state, and the reverse."""
+    for source, target, says in ((me(name, interface="cs"), me(name),
+                                  "state stepComplete, which a Model Exchange instance has not"),
+                                 (me(name), me(name, interface="cs"),
+                                  "state continuousTimeMode, which a co-simulation instance has not")):
+        state = source.fmu.getFMUstate()
+        data = source.fmu.serializeFMUstate(state)
+        source.fmu.freeFMUstate(state)
+        restored = target.fmu.deSerializeFMUstate(data)
+        with pytest.raises(FMICallException, match="error"):
+            target.fmu.setFMUstate(restored)
+        assert says in target.errors()[-1]
+        target.fmu.freeFMUstate(restored)
+
+
+# ------------------------------------------------------------------ fmusim (Reference-FMUs' host)
+
+FMUSIM_CASES = {   # FMU: (start values, inputs name -> (a, b) of a + b*t, compared variables, CVODE limit)
+    "Road": ({}, {}, ("road_height", "road_velocity"), 0.0),
+    "Actuator": ({"cycles_per_level": "1"}, {}, ("suspension_deflection", "current"), 0.0),
+    "Controller": ({"variant": "5"}, {"body_velocity": (0.1, 2.0), "suspension_velocity": (-0.1, 1.5)},
+                   ("current",), 0.0),
+    "Vehicle": ({}, {"road_height": (0.01, 0.0), "damper_force": (50.0, 0.0)},
+                ("body_displacement", "wheel_displacement"), 1e-5),
+    "Damper": ({"variant": "2", "max_internal_step": "1e-6"},
+               {"suspension_deflection": (0.0, 0.05), "suspension_velocity": (0.05, 0.0), "current": (0.2, 0.0)},
+               ("bouc_wen.z", "bouc_wen.y", "bouc_wen.u"), 1e-3),
+}
+
+
+def _fmusim(path: Path, interface: str, extra, start: dict, inputs: Path | None, out: Path, names) -> np.ndarray:
+    from mrcosim.exchange.hosts import FMUSIM
+    cmd = [str(FMUSIM), "--interface-type", interface, "--stop-time", "0.3", "--output-interval", "0.001",
+           "--output-file", str(out), *extra]
+    for name in names:
+        cmd += ["--output-variable", name]
+    for key, value in start.items():
+        cmd += ["--start-value", key, value]
+    if inputs:
+        cmd += ["--input-file", str(inputs)]
+    import subprocess
+    done = subprocess.run([*cmd, str(path)], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, (done.stdout + done.stderr)[-2000:]
+    return np.genfromtxt(out, delimiter=",", names=True, deletechars="")
+
+
+@pytest.mark.parametrize("name", list(FMUSIM_CASES))
+def test_fmusim_runs_model_exchange_to_the_cosimulation_result(native_fmu_dir, tmp_path, name):
+    """fmusim --interface-type me (CVODE, rtol 1e-8) against its own --interface-type cs: the functions of
+    time and the sampled Controller bit for bit, the ODEs within their limit (tools/me_fmusim.py: more)."""
+    from mrcosim.exchange.hosts import FMUSIM
+    if not FMUSIM.is_file():
+        pytest.skip(f"fmusim not found at {FMUSIM} (../shared/hosts/README.md)")
+    start, inputs, names, limit = FMUSIM_CASES[name]
+    signal = None
+    if inputs:
+        signal = tmp_path / "in.csv"
+        rows = ["time," + ",".join(inputs)]
+        rows += [",".join([repr(k * 1e-3)] + [repr(a + b * k * 1e-3) for a, b in inputs.values()]) for k in range(301)]
+        signal.write_text("\n".join(rows) + "\n", encoding="utf-8")
+    path = _fmu(native_fmu_dir, name)
+    cs = _fmusim(path, "cs", [], start, signal, tmp_path / "cs.csv", names)
+    me_result = _on_grid(_fmusim(path, "me", ["--solver", "cvode", "--tolerance", "1e-8"], start, signal,
+                                 tmp_path / "me.csv", names), cs["time"])
+    worst = max(float(np.max(np.abs(me_result[n] - cs[n]))) / (float(np.ptp(cs[n])) or 1.0) for n in names)
+    print(f"ME-FMUSIM {name}: CVODE rtol 1e-8 vs CS: {worst:.3g}")
+    if name == "Controller":
+        assert np.ptp(cs["current"]) > 0
+    assert worst <= limit
