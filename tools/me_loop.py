@@ -125,7 +125,7 @@ def part_omsimulator(path, fmu_dir, base, stop) -> dict:
     me = run(_scenario(path, one, ['experiment.interface="me"']), fmu_dir=fmu_dir)
     out = {}
     work = Path(tempfile.mkdtemp(prefix="me-loop-oms-"))
-    for case in scenario.case_names():
+    for case in [c.name for c in scenario.cases]:
         ssp = export_ssp(path, case, out=work / f"{case}.ssp", fmu_dir=fmu_dir, seed=seed, stop_time=stop)
         content = read_ssp(ssp)
         rows = []
@@ -221,8 +221,13 @@ def main(argv=None) -> int:
     report = {"scenario": args.scenario, "fmu_dir": args.fmu_dir, "stop_time": args.stop_time,
               "command": " ".join(sys.argv)}
     parts = args.parts.split(",")
+    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+
+    def save():   # after every part: a later part's failure keeps the earlier numbers
+        Path(args.out).write_text(json.dumps(report, indent=1, default=str), encoding="utf-8")
     if "kpis" in parts:
         report["kpis"] = k = part_kpis(args.scenario, args.fmu_dir, [b for b in base if "engine" not in b])
+        save()
         print(f"== KPIs, ME loop (our master) vs CS loop, % (wall: {k['wall_time_s']})")
         for label, runs in k["runs"].items():
             for run_label, d in runs.items():
@@ -233,12 +238,14 @@ def main(argv=None) -> int:
         short = [b for b in base if not b.startswith("experiment.stop_time")] + \
             [f"experiment.stop_time={args.solver_stop_time!r}"]
         report["solvers"] = s = part_solvers(args.scenario, args.fmu_dir, short)
+        save()
         print(f"== ME solver settings, {s['case']}: largest |KPI difference| from {s['against']}, %")
         for r in s["rows"]:
             print(f"{r['method']:6s} sub-steps {r['substeps']:3d} tol {r['tolerance']!s:7s} "
                   f"{r['max_abs_rel_pct'] if r['error'] is None else r['error']}  ({r['wall_time_s']:.1f} s)")
     if "omsimulator" in parts:
         report["omsimulator"] = o = part_omsimulator(args.scenario, args.fmu_dir, base, args.stop_time)
+        save()
         print("== OMSimulator, all FMUs ME (sc system), KPI difference %")
         for case, d in o.items():
             print(f"{case}: our ME vs CS {_fmt(d['me_vs_cs'])}")
@@ -250,6 +257,7 @@ def main(argv=None) -> int:
                           f"  ({r['wall_time_s']:.1f} s{', messages' if r['messages'] else ''})")
     if "fmusim" in parts:
         report["fmusim"] = f = part_fmusim(args.scenario, args.fmu_dir, base, args.stop_time)
+        save()
         print(f"== fmusim, one FMU at a time (ME, cvode {FMUSIM_TOLERANCE:g}) on the CS loop's inputs: max |diff| / range")
         for case, rows in f.items():
             for comp, r in rows.items():
@@ -257,8 +265,7 @@ def main(argv=None) -> int:
                     print(f"{case:16s} {comp:10s} FAILED {r['error'][-300:]}")
                 else:
                     print(f"{case:16s} {comp:10s} " + "  ".join(f"{o} {v:.2e}" for o, v in r["max_diff_over_range"].items()))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(json.dumps(report, indent=1, default=str), encoding="utf-8")
+    save()
     print(f"wrote {args.out}")
     return 0
 
