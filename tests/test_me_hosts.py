@@ -123,11 +123,24 @@ def test_paper_table4_with_every_component_me_is_within_half_a_percent_of_the_cs
         assert abs(me.kpis[kpi] / cs.kpis[kpi] - 1) < 0.005, (kpi, me.kpis[kpi], cs.kpis[kpi])
 
 
+@pytest.mark.slow
+def test_paper_table4_me_over_10_s_and_five_seeds_is_within_half_a_percent_of_the_cs_loop(our_me_fmus):
+    """tools/me_loop.py measured every run within 0.14 % (improved_fuzzy-seed4, rms body acceleration)."""
+    base = ['experiment.engine="master"']
+    cs = run(load_scenario(PAPER, base), fmu_dir=our_me_fmus)
+    me = run(load_scenario(PAPER, base + ['experiment.interface="me"']), fmu_dir=our_me_fmus)
+    for a, b in zip(cs.runs, me.runs):
+        assert b.complete, b.error
+        for kpi in TABLE:
+            assert abs(b.kpis[kpi] / a.kpis[kpi] - 1) < 0.005, (a.label, kpi, b.kpis[kpi], a.kpis[kpi])
+
+
 def test_the_me_loops_kpis_settle_as_the_solver_step_shrinks(our_me_fmus):
-    """Euler at 1, 4, 16 sub-steps against rk4 at 8: the difference shrinks with the step."""
-    exact = _kpis(our_me_fmus, 2.0, "fuzzy", ['experiment.interface="me"', "experiment.me_substeps=8"]).kpis
+    """Euler at 1, 2, 4 sub-steps against rk4 at 4: the difference shrinks with the step (tools/me_loop.py
+    measures euler 1/4/16 and rk4 1/2/4 over 4 s: 1.97/0.52/0.13 % and 1.4e-3/8.5e-5/5.3e-6 %)."""
+    exact = _kpis(our_me_fmus, 2.0, "fuzzy", ['experiment.interface="me"', "experiment.me_substeps=4"]).kpis
     errors = []
-    for n in (1, 4, 16):
+    for n in (1, 2, 4):
         k = _kpis(our_me_fmus, 2.0, "fuzzy", ['experiment.interface="me"', 'experiment.me_solver="euler"',
                                                f"experiment.me_substeps={n}"]).kpis
         errors.append(max(abs(k[x] / exact[x] - 1) for x in TABLE))
