@@ -466,9 +466,10 @@ def test_co_simulation_with_event_mode_is_refused(unzipped):
 
 # ------------------------------------------------------------------ sanitizers
 
-# In the default run: every kind of state and event once (the Damper's internal states and lag, the
-# Vehicle's output states, the Controller's samples, the bump's corners); the rest slow-marked.
-DEFAULT_SANITIZED = {("Damper", "bouc_wen+lag"), ("Controller", "fuzzy"), ("Vehicle", "default"), ("Road", "bump")}
+# In the default run (about 7 s each): internal states with the lag (Damper) and time events with the
+# two-step sample (Controller); the rest, the Vehicle's output states and the Road's corners among them,
+# slow-marked.
+DEFAULT_SANITIZED = {("Damper", "bouc_wen+lag"), ("Controller", "fuzzy")}
 VARIANT_CASES = [pytest.param(n, label, p, id=f"{n}-{label}",
                               marks=() if (n, label) in DEFAULT_SANITIZED else pytest.mark.slow)
                  for n, label, p in CASES if not label.startswith("set:")]
