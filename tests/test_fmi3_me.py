@@ -464,6 +464,35 @@ def test_co_simulation_with_event_mode_is_refused(unzipped):
     assert any("eventModeUsed is true, but this FMU has no event mode" in m for m in messages), messages
 
 
+@pytest.mark.parametrize("name", ["Vehicle", "Controller"])
+def test_a_co_simulation_state_is_refused_by_a_model_exchange_instance(unzipped, name):
+    md, directory = unzipped["3", name]
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=directory, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="cs_state")
+    slave.instantiate(logMessage=lambda *args: None)
+    try:
+        slave.enterInitializationMode(startTime=0.0)
+        slave.exitInitializationMode()
+        slave.doStep(0.0, 1e-3)
+        state = slave.getFMUState()
+        blob = slave.serializeFMUState(state)
+        slave.freeFMUState(state)
+    finally:
+        slave.terminate()
+        slave.freeInstance()
+    inst = ModelExchange("3", md, directory, "me_state")
+    try:
+        _in_continuous_time_mode(inst)
+        with pytest.raises(Exception):
+            inst.fmu.setFMUState(inst.fmu.deserializeFMUState(blob))
+        errors = [text for s, text in inst.messages if s >= 3]
+        assert any("fmi3SetFMUState: the state was saved in state stepComplete, which a Model Exchange instance "
+                   "has not" in e for e in errors), errors
+        assert not any("fmi2" in e for e in errors), errors
+    finally:
+        inst.close()
+
+
 # ------------------------------------------------------------------ sanitizers
 
 # In the default run (about 7 s each): internal states with the lag (Damper) and time events with the
