@@ -464,11 +464,41 @@ def test_co_simulation_with_event_mode_is_refused(unzipped):
     assert any("eventModeUsed is true, but this FMU has no event mode" in m for m in messages), messages
 
 
+@pytest.mark.parametrize("name", ["Vehicle", "Controller"])
+def test_a_co_simulation_state_is_refused_by_a_model_exchange_instance(unzipped, name):
+    md, directory = unzipped["3", name]
+    slave = FMU3Slave(guid=md.guid, unzipDirectory=directory, modelIdentifier=md.coSimulation.modelIdentifier,
+                      instanceName="cs_state")
+    slave.instantiate(logMessage=lambda *args: None)
+    try:
+        slave.enterInitializationMode(startTime=0.0)
+        slave.exitInitializationMode()
+        slave.doStep(0.0, 1e-3)
+        state = slave.getFMUState()
+        blob = slave.serializeFMUState(state)
+        slave.freeFMUState(state)
+    finally:
+        slave.terminate()
+        slave.freeInstance()
+    inst = ModelExchange("3", md, directory, "me_state")
+    try:
+        _in_continuous_time_mode(inst)
+        with pytest.raises(Exception):
+            inst.fmu.setFMUState(inst.fmu.deserializeFMUState(blob))
+        errors = [text for s, text in inst.messages if s >= 3]
+        assert any("fmi3SetFMUState: the state was saved in state stepComplete, which a Model Exchange instance "
+                   "has not" in e for e in errors), errors
+        assert not any("fmi2" in e for e in errors), errors
+    finally:
+        inst.close()
+
+
 # ------------------------------------------------------------------ sanitizers
 
-# In the default run: every kind of state and event once (the Damper's internal states and lag, the
-# Vehicle's output states, the Controller's samples, the bump's corners); the rest slow-marked.
-DEFAULT_SANITIZED = {("Damper", "bouc_wen+lag"), ("Controller", "fuzzy"), ("Vehicle", "default"), ("Road", "bump")}
+# In the default run (about 7 s each): internal states with the lag (Damper) and time events with the
+# two-step sample (Controller); the rest, the Vehicle's output states and the Road's corners among them,
+# slow-marked.
+DEFAULT_SANITIZED = {("Damper", "bouc_wen+lag"), ("Controller", "fuzzy")}
 VARIANT_CASES = [pytest.param(n, label, p, id=f"{n}-{label}",
                               marks=() if (n, label) in DEFAULT_SANITIZED else pytest.mark.slow)
                  for n, label, p in CASES if not label.startswith("set:")]
