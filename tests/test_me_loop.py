@@ -74,6 +74,14 @@ def test_vanderpol_me_with_rk4_agrees_with_fmpys_cvode(version):
 
 
 @needs_corpus
+@pytest.mark.parametrize("method", ["rk4", "cvode"])
+def test_an_me_run_gives_the_same_bytes_twice(method):
+    first, _ = _run_alone("3.0", "BouncingBall", ["h", "v"], 0.01, 3.0, MeSolver(method, 2, 1e-8))
+    again, _ = _run_alone("3.0", "BouncingBall", ["h", "v"], 0.01, 3.0, MeSolver(method, 2, 1e-8))
+    assert first.rows.tobytes() == again.rows.tobytes()
+
+
+@needs_corpus
 @pytest.mark.parametrize("version", VERSIONS)
 def test_vanderpol_me_with_euler_reproduces_the_fmus_own_reference_results(version):
     """The corpus's reference results were made with forward Euler at the 10 ms output interval."""
