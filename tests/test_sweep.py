@@ -405,7 +405,7 @@ def test_bad_sweep_file_gives_one_line_naming_file_and_key(tmp_path, fmu_dir, ca
 
 def test_run_jobs_writes_the_same_files_as_a_sequential_run(tmp_path, fmu_dir, capsys):
     args = [str(SCENARIO), "--stop-time", "0.5", "--set", "experiment.warmup=0.1", "--set",
-            "experiment.seeds=[2, 3]", "--fmu-dir", str(fmu_dir)]
+            "experiment.seeds=[2, 3]", "--fmu-dir", str(fmu_dir), "--plots"]   # the plots too: the same bytes
     assert cli.main(["run", *args, "--out", str(tmp_path / "seq"), "--jobs", "1"]) == 0
     assert cli.main(["run", *args, "--out", str(tmp_path / "par"), "--jobs", "2"]) == 0
     out = capsys.readouterr().out
