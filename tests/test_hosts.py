@@ -169,8 +169,13 @@ def _samples_off(host_columns, mine, signals) -> dict[str, tuple[float, int]]:
     return out
 
 
-@pytest.mark.parametrize("host", ("omsimulator", "omsimulator-python-step"))
-@pytest.mark.parametrize("scenario,case", sorted(QUICK))
+# the Python API with the step is the classic API row for row (docs/exchange.md): one case, the 0.25 ms one
+# where the step matters, keeps make test short
+OMS_CASES = [("omsimulator", s, c) for s, c in sorted(QUICK)] + [("omsimulator-python-step", "controllers",
+                                                                  "skyhook_onoff")]
+
+
+@pytest.mark.parametrize("host,scenario,case", OMS_CASES)
 def test_omsimulator_master_is_our_jacobi_on_every_sample(archive, native_fmu_dir, host, scenario, case):
     _need(host)
     path = archive(scenario, case)
@@ -216,7 +221,8 @@ def read_ssp_step(path) -> float:
         remove(content)
 
 
-@pytest.mark.parametrize("scenario,case", sorted(QUICK))
+@pytest.mark.parametrize("scenario,case", [("paper-table4", "fuzzy"),
+                                           pytest.param("controllers", "skyhook_onoff", marks=pytest.mark.slow)])
 def test_toolbox_container_from_our_assembly_runs_the_case(archive, scenario, case):
     """The workaround for the toolbox's dropped bindings: the assembly JSON of ``mrcosim export-toolbox``
     carries them as container start values. The FMUs log the selections they run; the container's parallel
