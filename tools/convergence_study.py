@@ -36,6 +36,9 @@ PARTS: dict[str, tuple] = {
     "single-1ms": ("controllers.toml", None, [0.001], ["jacobi", "gauss-seidel"], None, []),
     "single-0.5ms": ("controllers.toml", None, [0.0005], ["jacobi"], None, []),
     "single-0.25ms": ("controllers.toml", None, [0.00025], ["jacobi", "gauss-seidel"], None, []),
+    # the same, one law each (to finish the 0.25 ms column beside a running single-0.25ms)
+    **{f"single-0.25ms-{c}": ("controllers.toml", [c], [0.00025], ["jacobi"], None, [])
+       for c in ("groundhook", "hybrid", "add", "sh_add")},
     # section 5: multi-rate, controller kept at 1 ms (its 1 ms column is single-1ms)
     "multirate-0.5ms": ("controllers.toml", None, [0.0005], ["jacobi"], 0.001, []),
     "multirate-0.25ms": ("controllers.toml", None, [0.00025], ["jacobi"], 0.001, []),
