@@ -80,19 +80,6 @@ int model_state_load(mc_instance *inst, const void *buffer, size_t size) {
     return MC_OK;
 }
 
-void model_get_states(const mc_instance *inst, double *x) {
-    (void)inst, (void)x;
-}
-
-void model_set_states(mc_instance *inst, const double *x) {
-    (void)inst, (void)x;
-}
-
-int model_derivatives(mc_instance *inst, double *dx) {
-    (void)inst, (void)dx;
-    return MC_OK;
-}
-
 int model_set_time(mc_instance *inst) {
     actuator_model *m = inst->model;
     m->t = mc_time(inst);

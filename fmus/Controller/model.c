@@ -155,19 +155,6 @@ static double sample_time(const controller_model *m, double k) {
     return m->s.t0 + k * m->sample_period;
 }
 
-void model_get_states(const mc_instance *inst, double *x) {
-    (void)inst, (void)x;
-}
-
-void model_set_states(mc_instance *inst, const double *x) {
-    (void)inst, (void)x;
-}
-
-int model_derivatives(mc_instance *inst, double *dx) {
-    (void)inst, (void)dx;
-    return MC_OK;
-}
-
 int model_set_time(mc_instance *inst) {
     (void)inst;
     return MC_OK;

@@ -42,7 +42,9 @@
  * Model Exchange (fmi2/fmi2_me.c; the spec's ModelExchange declares the states, mrcosim.spec.State):
  *   model_get_states / model_set_states
  *                  the MODEL_N_CONTINUOUS_STATES continuous states, in the spec's order (the state
- *                  vector of a host's integrator; nothing is read or written when there are none).
+ *                  vector of a host's integrator). These two and model_derivatives are called only
+ *                  when MODEL_N_CONTINUOUS_STATES > 0: a model without states (Road, Actuator,
+ *                  Controller) does not define them.
  *                  Set only with finite values (the layer checks). A model whose variant uses fewer
  *                  states (the Damper) reads 0 for the unused ones and ignores what is set there.
  *   model_derivatives
