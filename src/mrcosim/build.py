@@ -101,6 +101,15 @@ def _initial_dependencies(spec: ComponentSpec, var) -> tuple[str, ...]:
     return tuple(sorted(set(names), key=order.__getitem__))
 
 
+def output_dependencies(var, states) -> list[str]:
+    """The knowns an output depends on directly, for both FMI versions' ModelStructure: its
+    direct-feedthrough inputs and, with Model Exchange (``states``: spec.me.states), the continuous
+    states: an output that is not itself a state may depend on any of them (the union over the
+    variants, as for the inputs); co-simulation ignores them."""
+    names = [state.name for state in states]
+    return list(var.depends_on) + ([] if var.name in names else names)
+
+
 def all_specs() -> dict[str, ComponentSpec]:
     from . import spec
     return {s.name: s for s in spec.COMPONENTS}
@@ -230,12 +239,8 @@ def model_description(spec: ComponentSpec, guid: str, kind: str = "python", sour
     structure = SubElement(root, "ModelStructure")
     outputs = [v for v in variables if v.causality == "output"]
     outs = SubElement(structure, "Outputs")
-    state_names = [state.name for state in states]
     for var in outputs:
-        # Model Exchange's knowns include the states: an output that is not itself a state may depend on
-        # any of them (the union over the variants, as for the inputs); co-simulation ignores them
-        known = list(var.depends_on) + ([n for n in state_names] if var.name not in state_names else [])
-        known = sorted(known, key=index.__getitem__)
+        known = sorted(output_dependencies(var, states), key=index.__getitem__)
         deps = " ".join(str(index[d]) for d in known)
         attrs = {"index": str(index[var.name]), "dependencies": deps}
         if deps:

@@ -126,13 +126,8 @@ def model_description(spec: ComponentSpec, token: str) -> bytes:
         SubElement(structure, tag, attrs)
 
     by_name = {v.name: v for v in variables}
-    state_names = [state.name for state in spec.me.states]
     for var in outputs:
-        # FMI 2.0's rule (build.model_description, me-core's): Model Exchange's knowns include the states,
-        # so an output that is not itself a state lists them beside its inputs; co-simulation ignores them.
-        # TODO(me-core): one function in build for both writers (/work/notes/me-fmi3-requests.txt).
-        known = list(var.depends_on) + (state_names if var.name not in state_names else [])
-        unknown("Output", var, sorted(known, key=vr_of.__getitem__))
+        unknown("Output", var, sorted(build.output_dependencies(var, spec.me.states), key=vr_of.__getitem__))
     for state in spec.me.states:   # in state-vector order (MODEL_STATE_VRS)
         unknown("ContinuousStateDerivative", by_name[state.derivative_name], None)
     for var in outputs:
