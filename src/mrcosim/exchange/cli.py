@@ -106,17 +106,22 @@ def cmd_validate(args) -> int:
     return run(args)
 
 
-def register(sub) -> None:
-    p = sub.add_parser("export-ssp", help="write one scenario case as an SSP 1.0 archive (.ssp)")
+def _case_arguments(p, out_help: str) -> None:
+    """The arguments every export of one scenario case takes (export-ssp, -toolbox, -container)."""
     p.add_argument("scenario", help="scenario TOML file")
     p.add_argument("--case", required=True, help="case name")
     p.add_argument("--seed", type=int, help="Road seed (default: the scenario's first seed, if any)")
-    p.add_argument("--out", required=True, help="output .ssp file")
+    p.add_argument("--out", required=True, help=out_help)
+    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
+    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
+
+
+def register(sub) -> None:
+    p = sub.add_parser("export-ssp", help="write one scenario case as an SSP 1.0 archive (.ssp)")
+    _case_arguments(p, "output .ssp file")
     p.add_argument("--stop-time", type=float, help="s, replaces the scenario's stop time")
     p.add_argument("--parameters", choices=("inline", "ssv"), default="inline",
                    help="parameter values inside the SSD (inline, default) or in resources/<Component>.ssv")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
-    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
     p.add_argument("--system-outputs", action="store_true",
                    help="the recorded signals as output connectors of the System (for fmu-manipulation-toolbox's "
                         "container; libcosim refuses such an archive)")
@@ -124,13 +129,8 @@ def register(sub) -> None:
 
     p = sub.add_parser("export-toolbox", help="one scenario case as an fmu-manipulation-toolbox assembly (JSON + FMUs) "
                                               "whose container keeps the case's parameter values")
-    p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--case", required=True, help="case name")
-    p.add_argument("--seed", type=int, help="Road seed (default: the scenario's first seed, if any)")
-    p.add_argument("--out", required=True, help="output folder (new or without the files it writes)")
+    _case_arguments(p, "output folder (new or without the files it writes)")
     p.add_argument("--stop-time", type=float, help="s, replaces the scenario's stop time")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
-    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
     p.set_defaults(func=cmd_export_toolbox)
 
     p = sub.add_parser("libcosim", help="run an .ssp in libcosim (Open Simulation Platform), write results.csv")
@@ -145,12 +145,7 @@ def register(sub) -> None:
     p.set_defaults(func=cmd_libcosim)
 
     p = sub.add_parser("export-container", help="one FMU with the whole quarter-car loop (fmpy container FMU)")
-    p.add_argument("scenario", help="scenario TOML file")
-    p.add_argument("--case", required=True, help="case name")
-    p.add_argument("--seed", type=int, help="Road seed (default: the scenario's first seed, if any)")
-    p.add_argument("--out", required=True, help="output .fmu file")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="scenario override, as for `mrcosim run`")
-    p.add_argument("--fmu-dir", help="folder with built FMUs of either kind (default: build/fmus/native, built if missing)")
+    _case_arguments(p, "output .fmu file")
     p.set_defaults(func=cmd_export_container)
 
     p = sub.add_parser("validate", help="FMU compliance suite: fmpy, FMI XSD, C host, cross-check, call sequences")
