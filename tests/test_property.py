@@ -99,6 +99,13 @@ EXPERIMENT_TYPED = {
     "step_multiples": st.dictionaries(st.sampled_from(["Controller", "Damper", "Vehicle", "Road", "Nope"]),
                                       st.sampled_from([1, 2, 3, 4, 0, 2 ** 40]), max_size=2),
     "check_plausibility": st.sampled_from([True, False, "no"]),
+    "engine": st.sampled_from(["compiled", "master", "container", "turbo"]),
+    "interface": st.sampled_from(["cs", "me", "ME"]),
+    "interfaces": st.dictionaries(st.sampled_from(["Controller", "Damper", "Vehicle", "Road", "Nope"]),
+                                  st.sampled_from(["cs", "me", "both"]), max_size=2),
+    "me_solver": st.sampled_from(["rk4", "euler", "cvode", "rk45"]),
+    "me_substeps": st.sampled_from([1, 2, 0, 10 ** 6]),
+    "me_tolerance": st.sampled_from([1e-8, 1e-4, 0.0, 2.0]),
 }
 COMPONENT_NAMES = ["Road", "Vehicle", "Damper", "Controller"]   # the quarter-car system
 
