@@ -23,9 +23,7 @@ from mrcosim.master.run import run
 from mrcosim.master.scenario import ScenarioError, load_scenario
 from mrcosim.master.ssp import Component, SystemStructure
 
-CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "hosts" / "reference-fmus"
-needs_corpus = pytest.mark.skipif(not (CORPUS / "3.0").is_dir() or not (CORPUS / "2.0").is_dir(),
-                                  reason=f"Reference-FMUs corpus not found at {CORPUS} (hosts/README.md)")
+from corpus import CORPUS, MIXED_SSD, needs_corpus
 VERSIONS = ("2.0", "3.0")
 G, BOUNCE = 9.81, 0.7   # BouncingBall's defaults (its modelDescription: g = -9.81 m/s2, e = 0.7, h0 = 1 m)
 
@@ -167,36 +165,6 @@ def test_bouncing_ball_euler_equals_the_reference_results_until_the_first_bounce
 
 
 # ---------------------------------------------------------------- systems
-MIXED_SSD = """<?xml version='1.0' encoding='UTF-8'?>
-<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
-    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" version="1.0" name="mixed">
-  <ssd:System name="mixed">
-    <ssd:Elements>
-      <ssd:Component name="Oscillator" type="application/x-fmu-sharedlibrary" source="resources/VanDerPol.fmu">
-        <ssd:Connectors><ssd:Connector name="x0" kind="output"><ssc:Real/></ssd:Connector></ssd:Connectors>
-      </ssd:Component>
-      <ssd:Component name="Through2" type="application/x-fmu-sharedlibrary" source="resources/Feedthrough2.fmu">
-        <ssd:Connectors>
-          <ssd:Connector name="Float64_continuous_input" kind="input"><ssc:Real/></ssd:Connector>
-          <ssd:Connector name="Float64_continuous_output" kind="output"><ssc:Real/></ssd:Connector>
-        </ssd:Connectors>
-      </ssd:Component>
-      <ssd:Component name="Through3" type="application/x-fmu-sharedlibrary" source="resources/Feedthrough.fmu">
-        <ssd:Connectors>
-          <ssd:Connector name="Float64_continuous_input" kind="input"><ssc:Real/></ssd:Connector>
-          <ssd:Connector name="Float64_continuous_output" kind="output"><ssc:Real/></ssd:Connector>
-        </ssd:Connectors>
-      </ssd:Component>
-    </ssd:Elements>
-    <ssd:Connections>
-      <ssd:Connection startElement="Oscillator" startConnector="x0" endElement="Through2"
-                      endConnector="Float64_continuous_input"/>
-      <ssd:Connection startElement="Through2" startConnector="Float64_continuous_output" endElement="Through3"
-                      endConnector="Float64_continuous_input"/>
-    </ssd:Connections>
-  </ssd:System>
-</ssd:SystemStructureDescription>
-"""
 RECORD = ["Oscillator.x0", "Through2.Float64_continuous_output", "Through3.Float64_continuous_output"]
 STEP, STOP = 0.01, 1.0
 

@@ -22,7 +22,8 @@ import pytest
 from mrcosim.exchange import compliance
 from mrcosim.exchange.compliance import CHECKS, ROBUSTNESS
 
-CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "hosts" / "reference-fmus"
+from corpus import CORPUS
+
 CORPUS_FMUS = sorted(CORPUS.glob("[23].0/*.fmu"))
 pytestmark = pytest.mark.skipif(not CORPUS_FMUS, reason=f"Reference-FMUs corpus not found at {CORPUS} "
                                                         f"(hosts/README.md)")

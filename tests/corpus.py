@@ -1,0 +1,43 @@
+"""The Reference-FMUs corpus (``../shared/hosts/reference-fmus``, hosts/README.md) as the tests use it:
+where it is, the mark that skips a test without it, and one mixed system built from it."""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+CORPUS = Path(__file__).resolve().parents[1].parent / "shared" / "hosts" / "reference-fmus"
+needs_corpus = pytest.mark.skipif(not (CORPUS / "3.0").is_dir() or not (CORPUS / "2.0").is_dir(),
+                                  reason=f"Reference-FMUs corpus not found at {CORPUS} (hosts/README.md)")
+
+# FMI 3.0 VanDerPol -> FMI 2.0 Feedthrough -> FMI 3.0 Feedthrough (resources/<name>.fmu, copied by each test)
+MIXED_SSD = """<?xml version='1.0' encoding='UTF-8'?>
+<ssd:SystemStructureDescription xmlns:ssc="http://ssp-standard.org/SSP1/SystemStructureCommon"
+    xmlns:ssd="http://ssp-standard.org/SSP1/SystemStructureDescription" version="1.0" name="mixed">
+  <ssd:System name="mixed">
+    <ssd:Elements>
+      <ssd:Component name="Oscillator" type="application/x-fmu-sharedlibrary" source="resources/VanDerPol.fmu">
+        <ssd:Connectors><ssd:Connector name="x0" kind="output"><ssc:Real/></ssd:Connector></ssd:Connectors>
+      </ssd:Component>
+      <ssd:Component name="Through2" type="application/x-fmu-sharedlibrary" source="resources/Feedthrough2.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="Float64_continuous_input" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="Float64_continuous_output" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+      </ssd:Component>
+      <ssd:Component name="Through3" type="application/x-fmu-sharedlibrary" source="resources/Feedthrough.fmu">
+        <ssd:Connectors>
+          <ssd:Connector name="Float64_continuous_input" kind="input"><ssc:Real/></ssd:Connector>
+          <ssd:Connector name="Float64_continuous_output" kind="output"><ssc:Real/></ssd:Connector>
+        </ssd:Connectors>
+      </ssd:Component>
+    </ssd:Elements>
+    <ssd:Connections>
+      <ssd:Connection startElement="Oscillator" startConnector="x0" endElement="Through2"
+                      endConnector="Float64_continuous_input"/>
+      <ssd:Connection startElement="Through2" startConnector="Float64_continuous_output" endElement="Through3"
+                      endConnector="Float64_continuous_input"/>
+    </ssd:Connections>
+  </ssd:System>
+</ssd:SystemStructureDescription>
+"""
