@@ -32,7 +32,7 @@ import numpy as np
 import pytest
 
 from mrcosim.build import REPO
-from mrcosim.exchange.hosts import SELECTORS, available, run_host
+from mrcosim.exchange.hosts import SELECTORS, available, feedthrough_outputs, run_host
 from mrcosim.exchange.libcosim import run_ours
 from mrcosim.exchange.ssp_export import export_ssp, read_ssp, remove
 from mrcosim.master.scenario import load_scenario
@@ -148,16 +148,6 @@ def test_libcosim_applies_the_selections_and_equals_our_jacobi_transfer(archive,
     assert np.ptp(mine.columns["Controller.current"]) > 0.01   # an active law: not a trivial match
 
 
-def _feedthrough(native_fmu_dir) -> set[str]:
-    """Outputs with a direct feedthrough (ModelStructure dependencies), ``Component.variable``."""
-    from fmpy import read_model_description
-    out = set()
-    for name in ("Road", "Vehicle", "Damper", "Controller"):
-        md = read_model_description(str(native_fmu_dir / f"{name}.fmu"))
-        out |= {f"{name}.{u.variable.name}" for u in md.outputs if u.dependencies}
-    return out
-
-
 def _samples_off(host_columns, mine, signals) -> dict[str, tuple[float, int]]:
     """Per signal: the largest |host - ours| / range(ours) and the number of samples above 1e-9 of it."""
     assert len(host_columns["time"]) == len(mine["time"]), "not the same samples"
@@ -183,7 +173,7 @@ def test_omsimulator_master_is_our_jacobi_on_every_sample(archive, native_fmu_di
     signals = [s for s in mine if s != "time"]
     later = _samples_off({k: v[1:] for k, v in run.columns.items()}, {k: v[1:] for k, v in mine.items()}, signals)
     assert all(n == 0 for _, n in later.values()), later
-    states = [s for s in signals if s not in _feedthrough(native_fmu_dir)]
+    states = [s for s in signals if s not in feedthrough_outputs(native_fmu_dir)]
     first = _samples_off({k: v[:1] for k, v in run.columns.items()}, {k: v[:1] for k, v in mine.items()}, states)
     assert all(n == 0 for _, n in first.values()), first
     assert run.messages == []
@@ -195,7 +185,7 @@ def test_ecos_master_is_our_jacobi_transfer_on_every_sample_of_every_state(archi
     _need("ecos")
     path = archive(scenario, case)
     run, mine = run_host("ecos", path, STOP), run_ours(path, coupling="jacobi-transfer").columns
-    states = [s for s in mine if s != "time" and s not in _feedthrough(native_fmu_dir)]
+    states = [s for s in mine if s != "time" and s not in feedthrough_outputs(native_fmu_dir)]
     assert {"Vehicle.body_velocity", "Vehicle.suspension_deflection", "Controller.current"} <= set(states)
     off = _samples_off(run.columns, mine, states)
     assert all(n == 0 for _, n in off.values()), off

@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from mrcosim.build import REPO, build_all, kind_dir
-from mrcosim.exchange.hosts import HOSTS, SELECTORS, available, run_host
+from mrcosim.exchange.hosts import HOSTS, SELECTORS, available, feedthrough_outputs, run_host
 from mrcosim.exchange.libcosim import run_ours
 from mrcosim.exchange.ssp_export import export_ssp, read_ssp, remove
 from mrcosim.master.scenario import load_scenario
@@ -31,15 +31,6 @@ from mrcosim.master.scenario import load_scenario
 KPI_KEYS = ("rms_body_acceleration", "rms_suspension_deflection", "rms_tyre_deflection")
 SAME_AS = {"omsimulator": "jacobi", "omsimulator-python-step": "jacobi", "ecos": "jacobi-transfer",
            "toolbox-assembly": "jacobi-transfer"}
-
-
-def feedthrough(fmus: Path) -> set[str]:
-    from fmpy import read_model_description
-    out = set()
-    for name in ("Road", "Vehicle", "Damper", "Controller"):
-        md = read_model_description(str(fmus / f"{name}.fmu"))
-        out |= {f"{name}.{u.variable.name}" for u in md.outputs if u.dependencies}
-    return out
 
 
 def main(argv=None) -> int:
@@ -76,7 +67,7 @@ def _runs(args, fmus: Path, out: Path) -> int:
                      if k.split(".", 1)[1] in content.parameters.get(k.split(".")[0], {})}
             remove(content)
             ours = {c: run_ours(ssp, coupling=c) for c in ("jacobi", "jacobi-transfer")}
-            direct = feedthrough(fmus)
+            direct = feedthrough_outputs(fmus)
             for host in args.hosts.split(","):
                 why = available(host)
                 row = {"scenario": scenario, "case": case.name, "host": host, "stop_time": args.stop_time}

@@ -228,6 +228,19 @@ def _logged_selections(log: str) -> dict[str, int]:
     return out
 
 
+def feedthrough_outputs(fmus: Path) -> set[str]:
+    """The loop's outputs (``Component.variable``) with a direct feedthrough from an input: those a host
+    may observe before or after it sets the step's inputs. Read from the ModelStructure; the continuous
+    states an output lists for Model Exchange are not inputs and do not count."""
+    from fmpy import read_model_description
+    out = set()
+    for name in ("Road", "Vehicle", "Damper", "Controller"):
+        md = read_model_description(str(Path(fmus) / f"{name}.fmu"))
+        out |= {f"{name}.{u.variable.name}" for u in md.outputs
+                if any(d.causality == "input" for d in (u.dependencies or ()))}
+    return out
+
+
 def run_host(host: str, ssp, stop: float) -> HostRun:
     """Run ``ssp`` in ``host`` to ``stop`` s (module docstring)."""
     from .libcosim import _kpis
