@@ -100,8 +100,7 @@ def our_me_fmus(native_fmu_dir) -> Path:
     from fmpy import read_model_description
     lacking = [n for n in ("Road", "Vehicle", "Damper", "Controller")
                if read_model_description(str(native_fmu_dir / f"{n}.fmu")).modelExchange is None]
-    if lacking:
-        pytest.skip(f"the native {', '.join(lacking)} FMUs have no Model Exchange interface yet (me-core's work)")
+    assert not lacking, f"the native {', '.join(lacking)} FMUs have no Model Exchange interface"
     return native_fmu_dir
 
 
