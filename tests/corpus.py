@@ -2,6 +2,7 @@
 where it is, the mark that skips a test without it, and one mixed system built from it."""
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import pytest
@@ -41,3 +42,12 @@ MIXED_SSD = """<?xml version='1.0' encoding='UTF-8'?>
   </ssd:System>
 </ssd:SystemStructureDescription>
 """
+
+
+def copy_mixed_fmus(folder: Path, versions: tuple[str, str, str] = ("3.0", "2.0", "3.0")) -> Path:
+    """The mixed system's FMUs into ``folder``: VanDerPol, Feedthrough2 (the Feedthrough renamed) and
+    Feedthrough, of the FMI versions given in that order."""
+    shutil.copy(CORPUS / versions[0] / "VanDerPol.fmu", folder)
+    shutil.copy(CORPUS / versions[1] / "Feedthrough.fmu", folder / "Feedthrough2.fmu")
+    shutil.copy(CORPUS / versions[2] / "Feedthrough.fmu", folder)
+    return folder

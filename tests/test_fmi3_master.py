@@ -20,7 +20,7 @@ from mrcosim.master.cosim import ConfigurationError, CoSimulation, Recorder, run
 from mrcosim.master.run import run
 from mrcosim.master.ssp import Component, Connector, SystemStructure
 
-from corpus import CORPUS, MIXED_SSD, needs_corpus
+from corpus import CORPUS, MIXED_SSD, copy_mixed_fmus, needs_corpus
 
 pytestmark = needs_corpus
 
@@ -64,9 +64,7 @@ name = "only"
 def mixed(tmp_path_factory) -> Path:
     """A folder with the mixed system's scenario, SSD and FMUs (the 2.0 Feedthrough renamed)."""
     folder = tmp_path_factory.mktemp("mixed")
-    shutil.copy(CORPUS / "3.0" / "VanDerPol.fmu", folder)
-    shutil.copy(CORPUS / "3.0" / "Feedthrough.fmu", folder)
-    shutil.copy(CORPUS / "2.0" / "Feedthrough.fmu", folder / "Feedthrough2.fmu")
+    copy_mixed_fmus(folder)
     _scenario(folder)
     return folder
 

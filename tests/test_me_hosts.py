@@ -10,7 +10,6 @@ connections. Each test skips with its reason where the host or the corpus is abs
 from __future__ import annotations
 
 import json
-import shutil
 from pathlib import Path
 
 import numpy as np
@@ -21,7 +20,8 @@ from mrcosim.exchange.me_hosts import fmusim_me, omsimulator_me, on_grid, replay
 from mrcosim.master.run import prepare, run
 from mrcosim.master.scenario import load_scenario
 
-from test_me_loop import CORPUS, needs_corpus, _scenario
+from corpus import CORPUS, copy_mixed_fmus, needs_corpus
+from test_me_loop import _scenario
 
 REPO = Path(__file__).resolve().parents[1]
 PAPER = REPO / "scenarios" / "paper-table4.toml"
@@ -34,9 +34,7 @@ def fmi2_mixed(tmp_path_factory) -> Path:
     """VanDerPol -> Feedthrough -> Feedthrough, all FMI 2.0, with the scenario and its exported SSP."""
     from mrcosim.exchange.ssp_export import export_ssp
     folder = tmp_path_factory.mktemp("fmi2-mixed")
-    shutil.copy(CORPUS / "2.0" / "VanDerPol.fmu", folder)
-    shutil.copy(CORPUS / "2.0" / "Feedthrough.fmu", folder)
-    shutil.copy(CORPUS / "2.0" / "Feedthrough.fmu", folder / "Feedthrough2.fmu")
+    copy_mixed_fmus(folder, ("2.0", "2.0", "2.0"))
     export_ssp(_scenario(folder, {}), "only", out=folder / "mixed.ssp", fmu_dir=folder)
     return folder
 

@@ -23,7 +23,7 @@ from mrcosim.master.run import run
 from mrcosim.master.scenario import ScenarioError, load_scenario
 from mrcosim.master.ssp import Component, SystemStructure
 
-from corpus import CORPUS, MIXED_SSD, needs_corpus
+from corpus import CORPUS, MIXED_SSD, copy_mixed_fmus, needs_corpus
 VERSIONS = ("2.0", "3.0")
 G, BOUNCE = 9.81, 0.7   # BouncingBall's defaults (its modelDescription: g = -9.81 m/s2, e = 0.7, h0 = 1 m)
 
@@ -201,9 +201,7 @@ name = "only"
 @pytest.fixture(scope="module")
 def mixed(tmp_path_factory) -> Path:
     folder = tmp_path_factory.mktemp("mixed-me")
-    shutil.copy(CORPUS / "3.0" / "VanDerPol.fmu", folder)
-    shutil.copy(CORPUS / "3.0" / "Feedthrough.fmu", folder)
-    shutil.copy(CORPUS / "2.0" / "Feedthrough.fmu", folder / "Feedthrough2.fmu")
+    copy_mixed_fmus(folder)
     return folder
 
 
