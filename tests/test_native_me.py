@@ -211,10 +211,8 @@ def _me(path: Path, stop: float, interval: float, solver: str, **kw):
 
 def _on_grid(result, times):
     """The rows of ``result`` at ``times`` (to 1e-9 s; the last row of a time recorded twice at an event)."""
-    keys = np.round(result["time"], 9)
-    _, last = np.unique(keys[::-1], return_index=True)
-    rows = result[::-1][last]
-    picked = rows[np.isin(np.round(rows["time"], 9), np.round(times, 9))]
+    from mrcosim.exchange.me_hosts import rows_at
+    picked = rows_at(result, times)
     assert len(picked) == len(times), (len(picked), len(times))
     return picked
 
@@ -529,17 +527,10 @@ FMUSIM_CASES = {   # FMU: (start values, inputs name -> (a, b) of a + b*t, compa
 
 
 def _fmusim(path: Path, interface: str, extra, start: dict, inputs: Path | None, out: Path, names) -> np.ndarray:
-    from mrcosim.exchange.hosts import FMUSIM
-    cmd = [str(FMUSIM), "--interface-type", interface, "--stop-time", "0.3", "--output-interval", "0.001",
-           "--output-file", str(out), *extra]
-    for name in names:
-        cmd += ["--output-variable", name]
-    for key, value in start.items():
-        cmd += ["--start-value", key, value]
-    if inputs:
-        cmd += ["--input-file", str(inputs)]
+    from mrcosim.exchange.me_hosts import fmusim_args
     import subprocess
-    done = subprocess.run([*cmd, str(path)], capture_output=True, text=True, timeout=300)
+    done = subprocess.run(fmusim_args(path, interface, "0.3", "0.001", out, start_values=start, inputs=inputs,
+                                      outputs=names, extra=extra), capture_output=True, text=True, timeout=300)
     assert done.returncode == 0, (done.stdout + done.stderr)[-2000:]
     return np.genfromtxt(out, delimiter=",", names=True, deletechars="")
 

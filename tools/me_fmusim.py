@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from mrcosim.exchange.me_hosts import fmusim_args, rows_at
+
 REPO = Path(__file__).resolve().parents[1]
 STOP = 0.3
 CASES = {   # FMU: (start values, inputs name -> f(t), compared variables)
@@ -57,26 +59,12 @@ def _input_file(folder: Path, name: str, inputs: dict) -> Path | None:
 
 def _run(fmusim: Path, fmu: Path, interface: str, extra, start: dict, inputs: Path | None, out: Path, interval: str,
          names) -> np.ndarray:
-    cmd = [str(fmusim), "--interface-type", interface, "--stop-time", str(STOP), "--output-interval", interval,
-           "--output-file", str(out)]
-    for name in names:
-        cmd += ["--output-variable", name]
-    for key, value in start.items():
-        cmd += ["--start-value", key, value]
-    if inputs:
-        cmd += ["--input-file", str(inputs)]
-    done = subprocess.run([*cmd, *extra, str(fmu)], capture_output=True, text=True, timeout=600)
+    done = subprocess.run(fmusim_args(fmu, interface, STOP, interval, out, start_values=start, inputs=inputs,
+                                      outputs=names, extra=extra, fmusim=fmusim),
+                          capture_output=True, text=True, timeout=600)
     if done.returncode != 0:
         raise SystemExit(f"{fmu.name}: fmusim --interface-type {interface} failed: {(done.stdout + done.stderr)[-400:]}")
     return np.genfromtxt(out, delimiter=",", names=True, deletechars="")
-
-
-def _on_grid(data: np.ndarray, times: np.ndarray) -> np.ndarray:
-    """Rows at ``times`` (to 1e-9 s; the last of a time recorded twice at an event)."""
-    keys = np.round(data["time"], 9)
-    _, last = np.unique(keys[::-1], return_index=True)
-    rows = data[::-1][last]
-    return rows[np.isin(np.round(rows["time"], 9), np.round(times, 9))]
 
 
 def main(argv=None) -> int:
@@ -95,9 +83,9 @@ def main(argv=None) -> int:
             cs = _run(args.fmusim, fmu, "cs", [], start, signal, folder / f"{name}-cs.csv", "0.001", names)
             cells = [name]
             for label, extra, interval in RUNS:
-                me = _on_grid(_run(args.fmusim, fmu, "me", extra, start, signal, folder / f"{name}-me.csv", interval,
-                                   names), cs["time"])
-                ref = _on_grid(cs, me["time"])
+                me = rows_at(_run(args.fmusim, fmu, "me", extra, start, signal, folder / f"{name}-me.csv", interval,
+                                  names), cs["time"])
+                ref = rows_at(cs, me["time"])
                 worst = max(float(np.max(np.abs(me[n] - ref[n]))) / (float(np.ptp(cs[n])) or 1.0) for n in names)
                 cells.append(f"{label}: {worst:.3g} ({len(me)}/{len(cs)} points)")
             print(" | ".join(cells), flush=True)

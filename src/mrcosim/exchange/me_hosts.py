@@ -117,6 +117,31 @@ def replay_inputs(path: Path, time: np.ndarray, inputs: dict[str, np.ndarray], r
     path.write_text("\n".join(lines) + "\n", encoding="utf-8")
 
 
+def fmusim_args(fmu, interface: str, stop: float, interval, out, *, start_values: dict | None = None,
+                inputs=None, outputs=(), extra=(), fmusim=None) -> list[str]:
+    """The command line of fmusim (``fmusim``, default ``FMUSIM``) for one run of ``fmu`` (``interface``
+    "cs" or "me"), from t = 0 unless ``extra`` says otherwise; start values as fmusim reads them
+    (Booleans lower-case)."""
+    args = [str(fmusim or FMUSIM), "--interface-type", interface, "--stop-time", str(stop), "--output-interval", str(interval),
+            "--output-file", str(out), *extra]
+    for var, value in (start_values or {}).items():
+        args += ["--start-value", var, str(value).lower() if isinstance(value, bool) else str(value)]
+    if inputs:
+        args += ["--input-file", str(inputs)]
+    for name in outputs:
+        args += ["--output-variable", name]
+    return args + [str(fmu)]
+
+
+def rows_at(data: np.ndarray, times) -> np.ndarray:
+    """The rows of an fmusim result (a structured array with ``time``) at ``times``, to 1e-9 s; of a
+    time written twice (before and after an event) the last row."""
+    keys = np.round(data["time"], 9)
+    _, last = np.unique(keys[::-1], return_index=True)
+    rows = data[::-1][last]
+    return rows[np.isin(np.round(rows["time"], 9), np.round(times, 9))]
+
+
 def fmusim_me(fmu, stop: float, interval: float, start_values: dict[str, object], inputs: dict[str, np.ndarray],
               time: np.ndarray, outputs: list[str], *, ramped: tuple[str, ...] = (), solver: str = "cvode",
               tolerance: float = 1e-8, name: str | None = None, substeps: int = 1) -> MeHostRun:
@@ -127,19 +152,15 @@ def fmusim_me(fmu, stop: float, interval: float, start_values: dict[str, object]
     name = name or Path(fmu).stem
     work = Path(tempfile.mkdtemp(prefix="mrcosim-fmusim-me-"))
     try:
-        args = [str(FMUSIM), "--interface-type", "me", "--solver", solver, "--start-time", repr(float(time[0])),
-                "--stop-time", repr(stop), "--output-interval", repr(interval / substeps), "--output-file", "out.csv"]
+        extra = ["--solver", solver, "--start-time", repr(float(time[0]))]
         if solver == "cvode":
-            args += ["--tolerance", repr(tolerance)]
-        for var, value in start_values.items():
-            args += ["--start-value", var, str(value).lower() if isinstance(value, bool) else str(value)]
+            extra += ["--tolerance", repr(tolerance)]
         if inputs:
             replay_inputs(work / "in.csv", time, inputs, ramped, substeps)
-            args += ["--input-file", "in.csv"]
-        for out in outputs:
-            args += ["--output-variable", out]
-        done = subprocess.run(args + [str(Path(fmu).resolve())], cwd=work, capture_output=True, text=True,
-                              timeout=3600)
+        args = fmusim_args(Path(fmu).resolve(), "me", repr(stop), repr(interval / substeps), "out.csv",
+                           start_values=start_values, inputs="in.csv" if inputs else None, outputs=outputs,
+                           extra=extra)
+        done = subprocess.run(args, cwd=work, capture_output=True, text=True, timeout=3600)
         if done.returncode != 0 or not (work / "out.csv").is_file():
             raise RuntimeError(f"fmusim {name} failed (exit {done.returncode}): {(done.stderr or done.stdout)[-1500:]}")
         columns = on_grid(_read_csv(work / "out.csv", lambda h: f"{name}.{h.strip(chr(34))}"), interval)
