@@ -51,3 +51,32 @@ def copy_mixed_fmus(folder: Path, versions: tuple[str, str, str] = ("3.0", "2.0"
     shutil.copy(CORPUS / versions[1] / "Feedthrough.fmu", folder / "Feedthrough2.fmu")
     shutil.copy(CORPUS / versions[2] / "Feedthrough.fmu", folder)
     return folder
+
+
+def mixed_scenario(folder: Path, name: str, record: list[str], engine: str, step: float, stop: float,
+                   experiment: str = "", tables: str = "") -> Path:
+    """The mixed system's SSD and a one-case scenario on it in ``folder`` (``experiment``: more lines of
+    its [experiment] table; ``tables``: more tables after it)."""
+    (folder / "mixed.ssd").write_text(MIXED_SSD, encoding="utf-8")
+    path = folder / "mixed.toml"
+    path.write_text(f"""record = {record!r}
+
+[scenario]
+name = "{name}"
+description = "FMI 3.0 VanDerPol into an FMI 2.0 Feedthrough into an FMI 3.0 Feedthrough"
+system = "mixed.ssd"
+
+[experiment]
+stop_time = {stop}
+step = {step}
+coupling = "jacobi"
+engine = "{engine}"
+{experiment}
+{tables}
+[components.Oscillator]
+parameters = {{ mu = 2.0 }}
+
+[[cases]]
+name = "only"
+""", encoding="utf-8")
+    return path

@@ -20,7 +20,7 @@ from mrcosim.master.cosim import ConfigurationError, CoSimulation, Recorder, run
 from mrcosim.master.run import run
 from mrcosim.master.ssp import Component, Connector, SystemStructure
 
-from corpus import CORPUS, MIXED_SSD, copy_mixed_fmus, needs_corpus
+from corpus import CORPUS, copy_mixed_fmus, mixed_scenario, needs_corpus
 
 pytestmark = needs_corpus
 
@@ -35,29 +35,7 @@ RECORD = ["Oscillator.x0", "Oscillator.x1", "Through2.Float64_continuous_output"
 
 
 def _scenario(folder: Path, engine: str = "master") -> Path:
-    (folder / "mixed.ssd").write_text(MIXED_SSD, encoding="utf-8")
-    path = folder / "mixed.toml"
-    path.write_text(f"""record = {RECORD!r}
-
-[scenario]
-name = "mixed-fmi"
-description = "FMI 3.0 VanDerPol into an FMI 2.0 Feedthrough into an FMI 3.0 Feedthrough"
-system = "mixed.ssd"
-
-[experiment]
-stop_time = {STOP}
-step = {STEP}
-output_interval = {STEP}
-coupling = "jacobi"
-engine = "{engine}"
-
-[components.Oscillator]
-parameters = {{ mu = 2.0 }}
-
-[[cases]]
-name = "only"
-""", encoding="utf-8")
-    return path
+    return mixed_scenario(folder, "mixed-fmi", RECORD, engine, STEP, STOP, experiment=f"output_interval = {STEP}")
 
 
 @pytest.fixture(scope="module")

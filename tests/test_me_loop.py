@@ -23,7 +23,7 @@ from mrcosim.master.run import run
 from mrcosim.master.scenario import ScenarioError, load_scenario
 from mrcosim.master.ssp import Component, SystemStructure
 
-from corpus import CORPUS, MIXED_SSD, copy_mixed_fmus, needs_corpus
+from corpus import CORPUS, copy_mixed_fmus, mixed_scenario, needs_corpus
 VERSIONS = ("2.0", "3.0")
 G, BOUNCE = 9.81, 0.7   # BouncingBall's defaults (its modelDescription: g = -9.81 m/s2, e = 0.7, h0 = 1 m)
 
@@ -170,32 +170,9 @@ STEP, STOP = 0.01, 1.0
 
 
 def _scenario(folder: Path, interfaces: dict[str, str], engine: str = "master", extra: str = "") -> Path:
-    (folder / "mixed.ssd").write_text(MIXED_SSD, encoding="utf-8")
-    path = folder / "mixed.toml"
     table = "\n".join(f'{k} = "{v}"' for k, v in interfaces.items())
-    path.write_text(f"""record = {RECORD!r}
-
-[scenario]
-name = "mixed-me"
-description = "FMI 3.0 VanDerPol into an FMI 2.0 Feedthrough into an FMI 3.0 Feedthrough"
-system = "mixed.ssd"
-
-[experiment]
-stop_time = {STOP}
-step = {STEP}
-coupling = "jacobi"
-engine = "{engine}"
-{extra}
-[experiment.interfaces]
-{table}
-
-[components.Oscillator]
-parameters = {{ mu = 2.0 }}
-
-[[cases]]
-name = "only"
-""", encoding="utf-8")
-    return path
+    return mixed_scenario(folder, "mixed-me", RECORD, engine, STEP, STOP, experiment=extra,
+                          tables=f"[experiment.interfaces]\n{table}\n")
 
 
 @pytest.fixture(scope="module")
