@@ -215,14 +215,15 @@ def _check_parameters(last, content, index, variables) -> tuple[list[str], int]:
 
 
 def run_ours(ssp_path, *, coupling: str = "jacobi-transfer", step: float | None = None,
-             stop_time: float | None = None, record=None) -> Run:
-    """Run ``ssp_path`` (its FMUs, parameter values and system) in ``mrcosim.master``."""
+             stop_time: float | None = None, record=None, clock: str | None = None) -> Run:
+    """Run ``ssp_path`` (its FMUs, parameter values and system) in ``mrcosim.master``; ``clock``:
+    master/clock.py (None: the coupling's default)."""
     from ..master.cosim import CoSimulation, Recorder, run_loop
     content = _read_checked(ssp_path)   # the master removes the FMU folders it extracts (Slave.free)
     try:
         step, stop, record = _settings(content, step, stop_time, record)
         cosim = CoSimulation(content.system, content.fmus, content.parameters, step, coupling=coupling,
-                             stop_time=stop)
+                             stop_time=stop, clock=clock)
         recorder = Recorder([tuple(r.split(".", 1)) for r in record], 1)
         start = _time.perf_counter()
         run_loop(cosim, recorder, round(stop / step))

@@ -37,6 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .clock import CLOCKS
 from .cosim import CoSimulation, CoSimulationError, Recorder, _failure
 
 ENGINE_DIR = Path(__file__).resolve().parents[1] / "native" / "engine"
@@ -193,7 +194,7 @@ class _Plan(Structure):
                 ("n_phases", _I32), ("seg", _P), ("op_kind", _P), ("op_fmu", _P), ("op_n", _P), ("op_vr", _P),
                 ("op_val", _P), ("op_dt", _P), ("vr", _P), ("slot", _P), ("put", _P), ("fill_src", _P),
                 ("fill_tr", _P), ("fill_factor", _P), ("fill_offset", _P),
-                ("libcosim_clock", _I32), ("t0", _D), ("h", _D), ("t0_ns", _I64), ("h_ns", _I64),
+                ("clock", _I32), ("t0", _D), ("h", _D), ("stop", _D), ("t0_ns", _I64), ("h_ns", _I64),
                 ("every", _I64), ("n_obs", _I32), ("n_recorded", _I32), ("n_rec_ops", _I32),
                 ("obs_fmu", _P), ("obs_n", _P), ("obs_vr", _P), ("obs_val", _P), ("obs_vrs", _P), ("sample", _P),
                 ("n_bounds", _I32), ("bound_at", _P), ("bound_after", _P), ("bound_limit", _P), ("check", _I32),
@@ -202,7 +203,8 @@ class _Plan(Structure):
 
 class _State(Structure):
     _fields_ = [("steps_done", _I64), ("propagated_at", _I64), ("count", _I64), ("outcome", _I32),
-                ("where", _I32), ("index", _I32), ("status", _I32), ("mark", _I64), ("value", _D)]
+                ("where", _I32), ("index", _I32), ("status", _I32), ("mark", _I64), ("value", _D),
+                ("time", _D)]
 
 
 _OK, _FMI_STATUS, _NON_FINITE, _DIVERGED, _FULL = range(5)
@@ -312,7 +314,7 @@ class _Flat:
     def plan(self, cosim: CoSimulation) -> _Plan:
         a = lambda x: x.ctypes.data
         rec = self.recorder
-        libcosim = cosim.coupling == "jacobi-transfer"
+        clock = cosim.clock
         return _Plan(
             n_fmus=len(self.slaves), instance=a(self.instance), get_real=a(self.fns["fmi2GetReal"]),
             set_real=a(self.fns["fmi2SetReal"]), do_step=a(self.fns["fmi2DoStep"]), log_count=a(self.log_count),
@@ -320,8 +322,8 @@ class _Flat:
             op_n=a(self.op_n), op_vr=a(self.op_vr), op_val=a(self.op_val), op_dt=a(self.op_dt), vr=a(self.vr),
             slot=a(self.slot), put=a(self.put), fill_src=a(self.fill_src), fill_tr=a(self.fill_tr),
             fill_factor=a(self.fill_factor), fill_offset=a(self.fill_offset),
-            libcosim_clock=int(libcosim), t0=cosim.start_time, h=cosim.step_size,
-            t0_ns=round(cosim.start_time * 1e9), h_ns=round(cosim.step_size * 1e9),
+            clock=CLOCKS.index(clock.kind), t0=clock.t0, h=clock.h, stop=clock.stop, t0_ns=clock.t0_ns,
+            h_ns=clock.h_ns,
             every=rec.every, n_obs=len(self.obs_slaves), n_recorded=self.n_recorded, n_rec_ops=self.n_rec_ops,
             obs_fmu=a(self.obs_fmu), obs_n=a(self.obs_n), obs_vr=a(self.obs_vr), obs_val=a(self.obs_val),
             obs_vrs=a(self.obs_vrs), sample=a(self.sample),
@@ -371,7 +373,7 @@ def run_compiled(cosim: CoSimulation, recorder, n_steps: int, progress=None, tim
             counting.append(slave)
             slave.record_message = _counting(slave, slave.record_message, flat.log_count, i)
         plan = flat.plan(cosim)
-        state = _State(steps_done=cosim.steps_done, propagated_at=-1, count=0)
+        state = _State(steps_done=cosim.steps_done, propagated_at=-1, count=0, time=cosim._clock(cosim.steps_done))
         done, stretch = 0, 16
         stepping = _time.perf_counter()
         while done < n_steps:

@@ -109,6 +109,8 @@ def step_overrides(args) -> list[str]:
         overrides.append(f'experiment.engine="{args.engine}"')
     if getattr(args, "interface", None):
         overrides.append(f'experiment.interface="{args.interface}"')
+    if getattr(args, "clock", None):
+        overrides.append(f'experiment.clock="{args.clock}"')
     explicit_interval = any(item.split("=", 1)[0].strip() == "experiment.output_interval" for item in overrides)
     if args.stop_time is not None:
         overrides.append(f"experiment.stop_time={args.stop_time!r}")
@@ -189,6 +191,12 @@ def register(sub) -> None:
                    help="override experiment.interface: every FMU as co-simulation ('cs', the default) or Model "
                         "Exchange ('me': the master integrates them all with one solver, experiment.me_solver; "
                         "per FMU: --set experiment.interfaces.NAME=me)")
+    from .clock import CLOCKS
+    p.add_argument("--clock", choices=CLOCKS,
+                   help="override experiment.clock, how the master counts time: 'product' t0 + k*h (the default; "
+                        "jacobi-transfer: 'nanoseconds', libcosim's), 'sum' a running sum of h (OMSimulator's), "
+                        "'sum-h' a running sum with each doStep h (ecos's): a host's numbers bit for bit "
+                        "(docs/exchange.md)")
     p.add_argument("--plots", action="store_true",
                    help="also draw time_histories.png and kpis.png (matplotlib: about 2 s more than a 10 s run "
                         "costs; `mrcosim plot OUT` draws the same plots later from the files)")

@@ -166,6 +166,7 @@ from . import unpacked
 from .fmpyload import fast   # fmpy's function table once per class
 from ..physics.limits import INT32_MAX, INT32_MIN
 from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
+from .clock import CLOCKS, Clock, default_clock
 from .me import MeError, MeSolver, MeSystem, Transfer, transfer_order
 from .ssp import SystemStructure
 
@@ -856,13 +857,17 @@ class CoSimulation:
     def __init__(self, system: SystemStructure, fmus: dict[str, Path], parameters: dict[str, dict],
                  step: float, *, coupling: str = "gauss-seidel", step_multiples: dict[str, int] | None = None,
                  start_time: float = 0.0, stop_time: float | None = None,
-                 interfaces: dict[str, str] | None = None, me_solver: MeSolver | None = None):
+                 interfaces: dict[str, str] | None = None, me_solver: MeSolver | None = None,
+                 clock: str | None = None):
         if coupling not in COUPLINGS:
             raise ConfigurationError(f"coupling must be one of {', '.join(COUPLINGS)}, got {coupling!r}")
         if not (isinstance(step, (int, float)) and step > 0 and math.isfinite(step)):
             raise ConfigurationError(f"communication step must be > 0 s, got {step!r}")
+        if clock is not None and clock not in CLOCKS:
+            raise ConfigurationError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
         self.system, self.step_size, self.coupling = system, float(step), coupling
         self.start_time, self.stop_time = float(start_time), stop_time
+        self.clock = Clock(clock or default_clock(coupling), self.start_time, self.step_size, stop_time)
         self.parameters = parameters
         self.warnings: list[str] = []
         multiples = dict(step_multiples or {})
@@ -1110,7 +1115,7 @@ class CoSimulation:
                     values[j] = value
                 status = fn(*args)
             else:
-                dt = values if values is not None else self._clock(self.steps_done + n) - t
+                dt = values if values is not None else self.clock.step(self.steps_done, n)
                 status = fn(component, c_double(t), c_double(dt), *args)
                 if fills is not None and fills.value:   # FMI 3.0 terminateSimulation
                     status = max(status, _TERMINATED)
@@ -1127,10 +1132,8 @@ class CoSimulation:
 
     # ---------------------------------------------------------- transfer couplings (module docstring)
     def _clock(self, k: int) -> float:
-        """Time of macro step k, s. jacobi-transfer: libcosim's clock, integer nanoseconds."""
-        if self.coupling != "jacobi-transfer":
-            return self.start_time + k * self.step_size
-        return (round(self.start_time * 1e9) + k * round(self.step_size * 1e9)) / 1e9
+        """Time of macro step k, s, on the run's clock (master/clock.py)."""
+        return self.clock.at(k)
 
     def _checked(self, slave: Slave, vr: int, value: float, src: Slave) -> float:
         if not math.isfinite(value):
@@ -1269,8 +1272,7 @@ def _describe(call: Call, cosim: "CoSimulation") -> str:
             text = f"{slot.slave.name}.{slot.name}"
             return text if tr is None else f"{text}*{tr[0]:g}+{tr[1]:g}"
         return f"setReal {name} [" + ", ".join(f"{vr} {n} <- {source(s, tr)}" for vr, n, s, tr in call.inputs) + "]"
-    dt = "libcosim clock" if cosim.coupling == "jacobi-transfer" else f"{call.multiple}*h"
-    return f"doStep {name} (step {dt})"
+    return f"doStep {name} (step {cosim.clock.describe(call.multiple)})"
 
 
 def _link_calls(slave: Slave, only: str | None = None) -> list[Call]:
@@ -1488,7 +1490,7 @@ def _bind(phase, cosim: "CoSimulation") -> tuple:
                 fn, args = fmu.raw_set((c_uint * n)(*(vr for vr, *_ in call.inputs)), values)
                 out.append((_SET, fn, None, args, n, values, fills, call.slave, call))
             else:
-                dt = None if cosim.coupling == "jacobi-transfer" else cosim.step_size * call.multiple
+                dt = cosim.step_size * call.multiple if cosim.clock.fixed_step else None   # else per step
                 fn, component, tail, terminated = fmu.raw_step()
                 out.append((_STEP, fn, component, tail, call.multiple, dt, terminated, call.slave, call))
         bound.append(tuple(out))

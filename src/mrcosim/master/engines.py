@@ -9,8 +9,10 @@
   and stepped with ONE fmi2DoStep per macro step; the container steps the
   FMUs and transfers the connections itself, in the order of the run's
   coupling written into its connection list (``transfer_order``). Jacobi or
-  sequential-transfer, single rate, no linear transformations; anything else
-  is refused before the first run starts.
+  sequential-transfer, single rate, no linear transformations, the
+  ``product`` clock (the container's own: startTime + nSteps*fixedStepSize,
+  each FMU stepped by fixedStepSize); anything else is refused before the
+  first run starts.
 
 Call order of ``ContainerRun`` (the CoSimulation interface that ``run_loop``,
 the recorder and the plausibility checks use):
@@ -55,6 +57,11 @@ class ContainerRun:
 
     def __init__(self, cosim: CoSimulation, record: list[tuple[str, str]] = ()):
         self.cosim = cosim
+        if cosim.clock.kind != "product":   # the container steps its FMUs on its own clock, whatever we pass
+            raise ConfigurationError(f"engine 'container' cannot honour clock '{cosim.clock.kind}' "
+                                     f"(experiment.clock): fmpy's container steps its FMUs from startTime + "
+                                     f"nSteps*fixedStepSize by fixedStepSize, the 'product' clock; use engine "
+                                     f"\"compiled\" or \"master\"")
         try:
             self.transfers = transfer_order(cosim)
         except ContainerError as exc:

@@ -165,7 +165,7 @@ def summary(result) -> dict:
     exp = result.scenario.experiment
     return {"scenario": result.scenario.name, "description": result.scenario.description,
             "experiment": {"stop_time": exp.stop_time, "step": exp.step, "output_interval": exp.output_interval,
-                           "warmup": exp.warmup, "coupling": exp.coupling, "engine": exp.engine,
+                           "warmup": exp.warmup, "coupling": exp.coupling, "clock": exp.clock, "engine": exp.engine,
                            "seeds": list(exp.seeds or [])},
             "kpi_units": KPI_UNITS, "order": result.order, "loop_breaks": result.loop_breaks,
             "warnings": result.warnings,

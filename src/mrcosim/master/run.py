@@ -254,7 +254,7 @@ def prepare(scenario: Scenario, fmu_dir=None):
                 params.setdefault("Road", {})["seed"] = Value(seed, None, "experiment.seeds")
             cosim = CoSimulation(system, paths, {}, exp.step, coupling=exp.coupling,
                                  step_multiples=exp.step_multiples, stop_time=exp.stop_time,
-                                 interfaces=interfaces, me_solver=solver)
+                                 interfaces=interfaces, me_solver=solver, clock=exp.clock)
             cosim.parameters = resolve_parameters(cosim, params, case.name)
             if cosim.me_names and exp.engine == "container":
                 raise ConfigurationError(f"{scenario.path}: experiment.engine: the container engine runs "

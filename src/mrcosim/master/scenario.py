@@ -16,6 +16,12 @@ component, the experiment and one or more cases::
     warmup = 1.0                  # s excluded from the KPIs (default 0)
     coupling = "jacobi"           # default (docs/convergence.md); or "gauss-seidel", "jacobi-transfer" (libcosim),
                                   # "sequential-transfer" (fmpy container)
+    clock = "product"             # how the master counts time (master/clock.py): "product" t0 + k*h, each doStep
+                                  # m*h (default, and fmpy's); "sum" t0 plus a running sum of h, each doStep
+                                  # t_k+m - t_k, ending at stop_time (OMSimulator's); "sum-h" the running sum,
+                                  # each doStep m*h (ecos's); "nanoseconds" integer ns (libcosim's, the default
+                                  # of jacobi-transfer). Only the last bits of t differ, but an FMU's branch
+                                  # can amplify them: to get a host's numbers bit for bit, take its clock
     seeds = [1, 2, 3]             # optional: every case once per Road.seed
     check_plausibility = true     # default: stop a run whose signals leave the bounds declared with the
                                   # ports as diverged (mrcosim.spec, master/plausibility.py)
@@ -67,12 +73,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..physics.limits import INT32_MAX, INT32_MIN
+from .clock import CLOCKS, default_clock
 from ..physics.params import ParameterSetError, load_parameter_set, models_dir
 
 SCENARIO_KEYS = {"scenario", "experiment", "components", "cases", "record", "comparison"}
 COMPARISON_KEYS = {"baseline", "source", "reference"}
 HEAD_KEYS = {"name", "description", "provenance", "system"}
-EXPERIMENT_KEYS = {"stop_time", "step", "output_interval", "warmup", "coupling", "seeds", "step_multiples",
+EXPERIMENT_KEYS = {"stop_time", "step", "output_interval", "warmup", "coupling", "clock", "seeds", "step_multiples",
                    "check_plausibility", "engine", "interface", "interfaces", "me_solver", "me_substeps",
                    "me_tolerance"}
 INTERFACES = ("cs", "me")   # see master/cosim.py
@@ -135,6 +142,7 @@ class Experiment:
     me_solver: str = "rk4"
     me_substeps: int = 1
     me_tolerance: float = 1e-8
+    clock: str = "product"    # master/clock.py; load_scenario gives the coupling's default when none is named
 
     def interface_of(self, names) -> dict[str, str]:
         """Component -> "cs" or "me" for the components ``names``."""
@@ -358,6 +366,9 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     coupling = exp.get("coupling", "jacobi")   # measured default: docs/convergence.md
     if coupling not in COUPLINGS:
         raise _err(origin, "experiment.coupling", f"expected one of {', '.join(COUPLINGS)}, got {coupling!r}")
+    clock = exp.get("clock", default_clock(coupling))
+    if clock not in CLOCKS:
+        raise _err(origin, "experiment.clock", f"expected one of {', '.join(CLOCKS)}, got {clock!r}")
     seeds = exp.get("seeds")
     if seeds is not None:
         if not (isinstance(seeds, list) and seeds and all(isinstance(s, int) and not isinstance(s, bool)
@@ -402,7 +413,7 @@ def load_scenario(source: str | Path | dict, overrides: list[str] | None = None,
     if tolerance >= 1:
         raise _err(origin, "experiment.me_tolerance", f"expected a relative tolerance below 1, got {tolerance!r}")
     experiment = Experiment(stop, step, interval, warmup, coupling, seeds, dict(multiples), plausibility, engine,
-                            interface, dict(interfaces), me_solver, substeps, tolerance)
+                            interface, dict(interfaces), me_solver, substeps, tolerance, clock)
     _check_run_size(origin, experiment)
 
     common = _parameters(origin, "components", data.get("components", {}))

@@ -4,8 +4,11 @@
  *
  * Every value is computed as the Python master computes it (CoSimulation._execute, Recorder.observe,
  * PlausibleRecorder.observe), operation for operation, so the results are the same bits: a setReal
- * input is source * factor + offset (two rounded operations: built with -ffp-contract=off), the time
- * of macro step k is t0 + k*h, or (t0_ns + k*h_ns)/1e9 on libcosim's clock (jacobi-transfer).
+ * input is source * factor + offset (two rounded operations: built with -ffp-contract=off), and the
+ * time points and step sizes are those of mrcosim.master.clock.Clock, operation for operation: t_k is
+ * t0 + k*h ("product"), a running sum t_k+1 = t_k + h ("sum": cut to the stop time; "sum-h"), or
+ * (t0_ns + k*h_ns)/1e9 ("nanoseconds", libcosim's clock); a doStep gets m*h ("product", "sum-h") or
+ * t_k+m - t_k. MrcState.time carries t_k from one call to the next: a running sum has no closed form.
  *
  * mrc_engine_run runs n macro steps (propagate, observe, step) and returns: Python checks Ctrl-C and
  * reports progress between two calls, so no Python runs per step and a stop request is honoured
@@ -28,6 +31,8 @@ typedef int (*SetRealFn)(void *, const unsigned int *, size_t, const double *);
 typedef int (*DoStepFn)(void *, double, double, int);
 
 enum { OP_GET = 0, OP_SET = 1, OP_STEP = 2 };
+/* MrcPlan.clock: the index in mrcosim.master.clock.CLOCKS */
+enum { CLOCK_PRODUCT = 0, CLOCK_SUM = 1, CLOCK_SUM_H = 2, CLOCK_NANOSECONDS = 3 };
 
 /* outcome codes (MrcState.outcome) */
 enum { MRC_OK = 0, MRC_FMI_STATUS = 1, MRC_NON_FINITE = 2, MRC_DIVERGED = 3, MRC_FULL = 4 };
@@ -46,7 +51,7 @@ typedef struct {
     int32_t n_phases;
     const int32_t *seg;
     const int32_t *op_kind, *op_fmu, *op_n, *op_vr, *op_val;
-    const double *op_dt;            /* doStep: the step size (unused on libcosim's clock) */
+    const double *op_dt;            /* doStep: m*h (used by the clocks whose step is that) */
     const uint32_t *vr;             /* value references of every op, at op_vr */
     double *slot;                   /* getReal values, at op_val */
     double *put;                    /* setReal values, at op_val */
@@ -54,8 +59,9 @@ typedef struct {
     const int32_t *fill_tr;         /* 1: linear transformation */
     const double *fill_factor, *fill_offset;
     /* time */
-    int32_t libcosim_clock;
+    int32_t clock;                  /* CLOCK_* */
     double t0, h;
+    double stop;                    /* "sum" ends here if the sum passes it; +inf for the other clocks */
     int64_t t0_ns, h_ns;
     /* observers: recorder reads, then the checks' own reads (getReal ops into sample, at obs_val) */
     int64_t every;
@@ -85,12 +91,31 @@ typedef struct {
     int32_t status;       /* FMI status of a failed call */
     int64_t mark;         /* log_count of the failing FMU before the call */
     double value;         /* non-finite input value, or the value beyond its bound */
+    double time;          /* t at steps_done (set by the caller before the first call) */
 } MrcState;
 
-static double clock_at(const MrcPlan *p, int64_t k) {
-    if (p->libcosim_clock)
+static double sum_next(const MrcPlan *p, double t) {
+    t = t + p->h;
+    return t > p->stop ? p->stop : t;
+}
+
+/* t_k+j, k = steps_done (Clock.at) */
+static double clock_ahead(const MrcPlan *p, const MrcState *s, int64_t j) {
+    const int64_t k = s->steps_done + j;
+    double t;
+    int64_t i;
+    switch (p->clock) {
+    case CLOCK_NANOSECONDS:
         return (double)(p->t0_ns + k * p->h_ns) / 1e9;
-    return p->t0 + (double)k * p->h;
+    case CLOCK_SUM:
+    case CLOCK_SUM_H:
+        t = s->time;
+        for (i = 0; i < j; i++)
+            t = sum_next(p, t);
+        return t;
+    default:
+        return p->t0 + (double)k * p->h;
+    }
 }
 
 /* record why the loop stops; returns 1 (the callers return it at once) */
@@ -106,7 +131,7 @@ static int fail(MrcState *s, int32_t outcome, int32_t where, int32_t index, int3
 }
 
 static int execute(const MrcPlan *p, MrcState *s, int32_t first, int32_t last) {
-    const double t = clock_at(p, s->steps_done);
+    const double t = s->time;
     int32_t i;
     for (i = first; i < last; i++) {
         const int32_t f = p->op_fmu[i], n = p->op_n[i], v = p->op_val[i];
@@ -127,7 +152,8 @@ static int execute(const MrcPlan *p, MrcState *s, int32_t first, int32_t last) {
             }
             status = p->set_real[f](p->instance[f], p->vr + p->op_vr[i], (size_t)n, p->put + v);
         } else {
-            const double dt = p->libcosim_clock ? clock_at(p, s->steps_done + n) - t : p->op_dt[i];
+            const double dt = (p->clock == CLOCK_PRODUCT || p->clock == CLOCK_SUM_H) ? p->op_dt[i]
+                                                                                    : clock_ahead(p, s, n) - t;
             status = p->do_step[f](p->instance[f], t, dt, 1);
         }
         if (status > 1)
@@ -165,7 +191,7 @@ static int observe(const MrcPlan *p, MrcState *s) {
             return 1;
     if (s->count >= p->capacity)   /* the caller allocates room for every sample of its steps */
         return fail(s, MRC_FULL, AT_RECORD, 0, 0, 0, 0.0);
-    p->rec_time[s->count] = clock_at(p, s->steps_done);
+    p->rec_time[s->count] = s->time;
     row = p->rec_data + s->count * (int64_t)p->n_recorded;
     for (j = 0; j < p->n_recorded; j++)
         row[j] = p->sample[j];
@@ -192,6 +218,7 @@ static int step(const MrcPlan *p, MrcState *s) {
     const int32_t *seg = p->seg + 3 * (s->steps_done % p->n_phases);
     if (execute(p, s, seg[1], seg[2]))
         return 1;
+    s->time = clock_ahead(p, s, 1);
     s->steps_done++;
     return execute(p, s, seg[2], seg[3]);
 }
