@@ -20,8 +20,23 @@ The OMSimulator Python API without the step call ignores the archive's step (ass
 reads it, the test says so). fmu-manipulation-toolbox 2.0 applies no ParameterBinding from an SSP (its
 SSP reader takes Components and Connections only): xfail strict, so the day it does, the test says so.
 
+On the host's own clock (master/clock.py, ``experiment.clock``) the agreement is exact, every sample bit
+for bit, time column included:
+- OMSimulator, classic API and Python API with the archive's step: ``jacobi`` with clock ``sum`` (its
+  running sum, each doStep tNext - t, the last point cut to the stop time), every output on every
+  sample but the first row's direct-feedthrough outputs (above). Where its sum ends short of the stop
+  time (1 ms steps to 2 s: 1.99999999999989 s) OMSimulator takes one more step of 1.1e-13 s, a row the
+  master's run does not have (``hosts._read_mat`` drops it); at 0.25 ms its sum passes the stop time and
+  it cuts the last step, as clock ``sum`` does;
+- ecos: ``jacobi-transfer`` with clock ``sum-h`` (its running sum, each doStep h), every output without
+  direct feedthrough.
+With the default clocks (``product`` for jacobi, ``nanoseconds`` for jacobi-transfer) the 1e-9 tests above
+hold on the quick cases; a last-bit time difference can flip a fuzzy decision (docs/exchange.md: 3 of 15
+OMSimulator and 1 of 15 ecos cases miss 1e-9 over 2 s).
+
 Default run: the selections of one case per scenario (0.01 s), the KPIs of paper-table4/fuzzy over
-2 s; ``MRCOSIM_ALL_HOST_CASES=1`` takes every case; ``-m slow`` every case over the full 10 s.
+2 s, the samples of one case per scenario over 2 s (each host run once for both clocks);
+``MRCOSIM_ALL_HOST_CASES=1`` takes every case; ``-m slow`` every case over the full 10 s.
 """
 from __future__ import annotations
 
@@ -69,6 +84,20 @@ def archive(native_fmu_dir, tmp_path_factory):
             made[key] = export_ssp(REPO / "scenarios" / f"{scenario}.toml", case, out=out, seed=SEED,
                                    fmu_dir=native_fmu_dir, stop_time=stop, system_outputs=system_outputs,
                                    overrides=warmup)
+        return made[key]
+    return get
+
+
+@pytest.fixture(scope="module")
+def host_run(archive):
+    """One run per host, case and stop time for every test of the module (--dist loadscope keeps them on
+    one worker): the host runs cost seconds each."""
+    made = {}
+
+    def get(host, scenario, case, stop=STOP):
+        key = (host, scenario, case, stop)
+        if key not in made:
+            made[key] = run_host(host, archive(scenario, case, stop=stop), stop)
         return made[key]
     return get
 
@@ -166,10 +195,10 @@ OMS_CASES = [("omsimulator", s, c) for s, c in sorted(QUICK)] + [("omsimulator-p
 
 
 @pytest.mark.parametrize("host,scenario,case", OMS_CASES)
-def test_omsimulator_master_is_our_jacobi_on_every_sample(archive, native_fmu_dir, host, scenario, case):
+def test_omsimulator_master_is_our_jacobi_on_every_sample(archive, host_run, native_fmu_dir, host, scenario, case):
     _need(host)
     path = archive(scenario, case)
-    run, mine = run_host(host, path, STOP), run_ours(path, coupling="jacobi").columns
+    run, mine = host_run(host, scenario, case), run_ours(path, coupling="jacobi").columns
     signals = [s for s in mine if s != "time"]
     later = _samples_off({k: v[1:] for k, v in run.columns.items()}, {k: v[1:] for k, v in mine.items()}, signals)
     assert all(n == 0 for _, n in later.values()), later
@@ -180,16 +209,55 @@ def test_omsimulator_master_is_our_jacobi_on_every_sample(archive, native_fmu_di
 
 
 @pytest.mark.parametrize("scenario,case", sorted(QUICK))
-def test_ecos_master_is_our_jacobi_transfer_on_every_sample_of_every_state(archive, native_fmu_dir, scenario,
-                                                                          case):
+def test_ecos_master_is_our_jacobi_transfer_on_every_sample_of_every_state(archive, host_run, native_fmu_dir,
+                                                                          scenario, case):
     _need("ecos")
     path = archive(scenario, case)
-    run, mine = run_host("ecos", path, STOP), run_ours(path, coupling="jacobi-transfer").columns
+    run, mine = host_run("ecos", scenario, case), run_ours(path, coupling="jacobi-transfer").columns
     states = [s for s in mine if s != "time" and s not in feedthrough_outputs(native_fmu_dir)]
     assert {"Vehicle.body_velocity", "Vehicle.suspension_deflection", "Controller.current"} <= set(states)
     off = _samples_off(run.columns, mine, states)
     assert all(n == 0 for _, n in off.values()), off
     assert np.ptp(mine["Controller.current"]) > 0.01   # an active law: not a trivial match
+
+
+def _bits_off(host_columns, mine, signals) -> dict[str, int]:
+    """Per signal that is not the same bits: the number of samples that differ."""
+    assert host_columns["time"].tolist() == mine["time"].tolist(), "not the same time points, bit for bit"
+    return {s: int(np.sum(host_columns[s] != mine[s])) for s in signals
+            if not np.array_equal(host_columns[s], mine[s])}
+
+
+@pytest.mark.parametrize("host", ("omsimulator", "omsimulator-python-step"))
+@pytest.mark.parametrize("scenario,case", CASES)
+def test_omsimulator_master_is_our_jacobi_on_clock_sum_bit_for_bit(archive, host_run, native_fmu_dir, host,
+                                                                  scenario, case):
+    _need(host)
+    _quick_or_all(scenario, case)
+    run = host_run(host, scenario, case)
+    mine = run_ours(archive(scenario, case), coupling="jacobi", clock="sum").columns
+    signals = [s for s in mine if s != "time"]
+    later = _bits_off({k: v[1:] for k, v in run.columns.items()}, {k: v[1:] for k, v in mine.items()}, signals)
+    assert later == {}, later
+    # the one documented exception: on the first row OMSimulator writes the direct-feedthrough outputs
+    # before their inputs are set
+    first = _bits_off({k: v[:1] for k, v in run.columns.items()}, {k: v[:1] for k, v in mine.items()}, signals)
+    assert set(first) <= feedthrough_outputs(native_fmu_dir), first
+    assert np.ptp(mine["Controller.current"]) > 0.01 or "passive" in case   # an active law: not a trivial match
+    assert run.messages == []
+
+
+@pytest.mark.parametrize("scenario,case", CASES)
+def test_ecos_master_is_our_jacobi_transfer_on_clock_sum_h_bit_for_bit(archive, host_run, native_fmu_dir,
+                                                                      scenario, case):
+    _need("ecos")
+    _quick_or_all(scenario, case)
+    run = host_run("ecos", scenario, case)
+    mine = run_ours(archive(scenario, case), coupling="jacobi-transfer", clock="sum-h").columns
+    states = [s for s in mine if s != "time" and s not in feedthrough_outputs(native_fmu_dir)]
+    assert {"Vehicle.body_velocity", "Vehicle.suspension_deflection", "Controller.current"} <= set(states)
+    assert _bits_off(run.columns, mine, states) == {}
+    assert np.ptp(mine["Controller.current"]) > 0.01 or "passive" in case
 
 
 def test_omsimulator_python_api_ignores_the_archive_step(archive):

@@ -10,6 +10,9 @@ per signal against our ``jacobi`` and ``jacobi-transfer`` runs, and the warning/
 and, against it, the largest sample difference relative to the signal's range and the number of samples
 above 1e-9 of it, over the signals that coupling defines for that host (``compared``: all, or the
 outputs without direct feedthrough for ecos; OMSimulator's first row is left out, see the doc).
+``same_as_on_its_clock``: the same against that coupling on the host's clock (``HOST_CLOCK``,
+master/clock.py), with the number of samples that are not the same bits and the largest time difference
+(0.0: the same time points); OMSimulator's first row is compared for the outputs without feedthrough.
 """
 from __future__ import annotations
 
@@ -31,6 +34,7 @@ from mrcosim.master.scenario import load_scenario
 KPI_KEYS = ("rms_body_acceleration", "rms_suspension_deflection", "rms_tyre_deflection")
 SAME_AS = {"omsimulator": "jacobi", "omsimulator-python-step": "jacobi", "ecos": "jacobi-transfer",
            "toolbox-assembly": "jacobi-transfer"}
+HOST_CLOCK = {"omsimulator": "sum", "omsimulator-python-step": "sum", "ecos": "sum-h"}
 
 
 def main(argv=None) -> int:
@@ -67,6 +71,8 @@ def _runs(args, fmus: Path, out: Path) -> int:
                      if k.split(".", 1)[1] in content.parameters.get(k.split(".")[0], {})}
             remove(content)
             ours = {c: run_ours(ssp, coupling=c) for c in ("jacobi", "jacobi-transfer")}
+            on_clock = {(c, k): run_ours(ssp, coupling=c, clock=k) for c, k in
+                        {(SAME_AS[h], HOST_CLOCK[h]) for h in HOST_CLOCK if h in args.hosts.split(",")}}
             direct = feedthrough_outputs(fmus)
             for host in args.hosts.split(","):
                 why = available(host)
@@ -108,9 +114,33 @@ def _runs(args, fmus: Path, out: Path) -> int:
                                       "samples_over_1e-9": int(sum(np.sum(v > 1e-9) for v in rel.values())),
                                       "samples": n - first, "time_diff": float(np.max(np.abs(
                                           run.columns["time"][:n] - mine["time"][:n])))}
+                if host in HOST_CLOCK:
+                    row["same_as_on_its_clock"] = _on_clock(run.columns, on_clock[(same, HOST_CLOCK[host])].columns,
+                                                            host, direct, HOST_CLOCK[host])
                 row["messages"] = len(run.messages)
                 print(json.dumps(row), flush=True)
     return 0
+
+
+def _on_clock(host: dict, mine: dict, name: str, direct: set, clock: str) -> dict:
+    """Host vs our run on the host's clock: largest relative difference, samples not the same bits."""
+    n = min(len(mine["time"]), len(host["time"]))
+    signals = [x for x in mine if x != "time" and x in host and not (name == "ecos" and x in direct)]
+    off, worst, samples = 0, ["", 0.0], 0
+    for x in signals:
+        a, b = host[x][:n], mine[x][:n]
+        differ = a != b
+        if name.startswith("omsimulator") and x in direct:   # its first row: written before the inputs are set
+            differ[0] = False
+        rel = np.abs(a - b) / (np.ptp(b) or 1.0)
+        rel[~differ] = 0.0
+        off += int(differ.sum())
+        samples += n
+        if rel.max() > worst[1]:
+            worst = [x, float(rel.max())]
+    return {"clock": clock, "rows": [len(host["time"]), len(mine["time"])], "worst": worst,
+            "samples_not_same_bits": off, "values_compared": samples,
+            "time_diff": float(np.max(np.abs(host["time"][:n] - mine["time"][:n])))}
 
 
 if __name__ == "__main__":

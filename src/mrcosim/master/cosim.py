@@ -43,7 +43,18 @@ Call order (one run):
       no inputs last); each first takes the newest outputs of the FMUs that
       stepped before it (values at t_k + h, which an FMU then uses as if
       they held at t_k); a multi-rate FMU keeps the inputs of (a).
-   An FMU steps every ``step_multiple`` macro steps, with step multiple*h.
+   An FMU steps every ``step_multiple`` macro steps, from t_k with the step the clock gives.
+   The clock (``clock=``, scenario key experiment.clock, ``mrcosim run --clock``; master/clock.py)
+   says what t_k is and what each doStep gets, t_k and the recorder's time included, in the exact
+   floating-point operations of the host it copies:
+   - ``"product"``: t_k = t0 + k*h, doStep m*h (fmpy's; the default of jacobi, gauss-seidel and
+     sequential-transfer);
+   - ``"sum"``: t_k+1 = t_k + h, the last point cut to the stop time if the sum passes it, doStep
+     t_k+m - t_k (OMSimulator's fixed-step master: jacobi on this clock gives its numbers bit for bit);
+   - ``"sum-h"``: t_k+1 = t_k + h, doStep m*h (ecos's: jacobi-transfer on it gives its numbers);
+   - ``"nanoseconds"``: t_k = (t0_ns + k*h_ns)/1e9, doStep t_k+m - t_k (libcosim's; the default of
+     jacobi-transfer).
+   Only the last bits differ, but an FMU's branch (a fuzzy membership edge) can amplify them.
 4. ``terminate()``: terminate and free every instance (also after errors).
 
 Model Exchange FMUs (``interfaces={name: "me"}``; scenario key experiment.interface(s)). Each is a
@@ -57,8 +68,8 @@ run, over every ME FMU, one solver and one state vector; its docstring gives its
 - after exitInitializationMode the ME system runs the first event iteration and enters
   continuous-time mode; a setReal from the master (inputs from CS FMUs, at the communication points,
   held over the step) re-resolves those connections;
-- the doStep of any ME FMU integrates them ALL from t_k to t_k + h (the others' doSteps of that step
-  are no-ops), handling time events, state events and completedIntegratorStep on the way. The plan
+- the doStep of any ME FMU integrates them ALL from t_k over the step the clock gives (3.; the others'
+  doSteps of that step are no-ops), so they follow the run's clock like any FMU, handling time events, state events and completedIntegratorStep on the way. The plan
   therefore treats the ME FMUs as one unit: a doStep or setReal of one invalidates every ME FMU's
   outputs read before (``_forget_me_outputs``, ``Call.blocks``).
 
@@ -83,8 +94,8 @@ so that their results can be compared value for value (``mrcosim.exchange``):
   observers (a direct-feedthrough output there was computed with the inputs
   of t_k-1). Multi-rate: a connection transfers when the step counter is a
   multiple of the least common multiple of both step multiples, as libcosim
-  does with its decimation factors. Time is libcosim's clock too (integer
-  nanoseconds): t_k = (t0_ns + k*h_ns)/1e9 s, and each doStep gets
+  does with its decimation factors. Its default clock is libcosim's too
+  (``"nanoseconds"``, 3.): t_k = (t0_ns + k*h_ns)/1e9 s, and each doStep gets
   t_k and t_k+m - t_k (libcosim's to_double_time_point/to_double_duration);
   with t_k = t0 + k*h instead, the time points differ in the last bit and
   the fuzzy controllers' branch points can amplify that.
