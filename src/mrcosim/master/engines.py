@@ -57,15 +57,16 @@ class ContainerRun:
 
     def __init__(self, cosim: CoSimulation, record: list[tuple[str, str]] = ()):
         self.cosim = cosim
-        if cosim.clock.kind != "product":   # the container steps its FMUs on its own clock, whatever we pass
-            raise ConfigurationError(f"engine 'container' cannot honour clock '{cosim.clock.kind}' "
-                                     f"(experiment.clock): fmpy's container steps its FMUs from startTime + "
-                                     f"nSteps*fixedStepSize by fixedStepSize, the 'product' clock; use engine "
-                                     f"\"compiled\" or \"master\"")
         try:
             self.transfers = transfer_order(cosim)
         except ContainerError as exc:
             raise ConfigurationError(f"engine 'container': {exc}") from None
+        if cosim.clock.kind != "product":   # after the coupling: a coupling the container cannot
+            # carry is the first thing to change; then the clock (its FMUs step on its own, whatever we pass)
+            raise ConfigurationError(f"engine 'container' cannot honour clock '{cosim.clock.kind}' "
+                                     f"(experiment.clock): fmpy's container steps its FMUs from startTime + "
+                                     f"nSteps*fixedStepSize by fixedStepSize, the 'product' clock; use engine "
+                                     f"\"compiled\" or \"master\"")
         for comp, name in record:   # the container exposes the nested FMUs' Real inputs and outputs only
             var = cosim.slaves[comp].variable(name, "recorder") if comp in cosim.slaves else None
             if var is not None and (var.type != "Real" or var.causality not in ("input", "output")):
