@@ -95,6 +95,7 @@ EXPERIMENT_TYPED = {
     "output_interval": st.sampled_from([0.001, 0.002, 0.004, 0.0015, 0.0]),
     "warmup": st.sampled_from([0.0, 0.01, 0.02, -0.1]),
     "coupling": st.sampled_from(["jacobi", "gauss-seidel", "jacobi-transfer", "sequential-transfer", "euler"]),
+    "clock": st.sampled_from(["product", "sum", "sum-h", "nanoseconds", "k*h"]),
     "seeds": st.lists(st.sampled_from([1, 2, 3, 2 ** 31 - 1, 2 ** 31, 2 ** 32 + 1, -1]), max_size=3),
     "step_multiples": st.dictionaries(st.sampled_from(["Controller", "Damper", "Vehicle", "Road", "Nope"]),
                                       st.sampled_from([1, 2, 3, 4, 0, 2 ** 40]), max_size=2),
