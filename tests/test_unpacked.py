@@ -2,6 +2,7 @@
 never taken from disk, and nothing is left when the scope closes (master/unpacked.py, issue 17)."""
 from __future__ import annotations
 
+import contextlib
 import os
 import shutil
 from pathlib import Path
@@ -197,3 +198,183 @@ def test_the_function_table_of_a_later_instance_is_fmpys_own(native_fmu_dir, nam
             later.freeInstance()
         finally:
             end()
+
+
+# ----------------------------------------------------------------- what a run extracts and instantiates (issue 17)
+
+ONE_CASE = ["experiment.stop_time=0.05", "experiment.warmup=0.0"]
+
+
+def _fuzzy(overrides):
+    import copy
+    from mrcosim.master.scenario import load_scenario
+    scenario = load_scenario(SCENARIO, ONE_CASE + overrides)
+    one = copy.copy(scenario)
+    one.cases = [c for c in scenario.cases if c.name == "fuzzy"]
+    return one
+
+
+@pytest.fixture
+def instances(monkeypatch):
+    """The component of every FMU instance made (cosim.fmu_instance) during the test."""
+    from mrcosim.master import cosim
+    made = []
+    real = cosim.fmu_instance
+
+    def counting(slave, *args, **kwargs):
+        made.append(slave.name)
+        return real(slave, *args, **kwargs)
+    monkeypatch.setattr(cosim, "fmu_instance", counting)
+    return made
+
+
+# a lone run whose FMUs initialize apart goes on with its range check's instances; the transfer couplings
+# exchange values in initialization mode, so their runs make new ones; several runs check, then run each
+@pytest.mark.parametrize("coupling, seeds, made", [("jacobi", [2], 4), ("gauss-seidel", [2], 4),
+                                                   ("jacobi-transfer", [2], 8), ("sequential-transfer", [2], 8),
+                                                   ("jacobi", [2, 3], 4 + 1 + 2 * 4)])
+@pytest.mark.parametrize("engine", ["compiled", "master"])
+def test_a_lone_run_instantiates_each_fmu_once_for_its_range_check_and_its_run(native_fmu_dir, instances, extractions,
+                                                                               coupling, seeds, made, engine):
+    calls, scratch = extractions
+    result = run(_fuzzy([f'experiment.coupling="{coupling}"', f"experiment.seeds={seeds}",
+                         f'experiment.engine="{engine}"']), fmu_dir=native_fmu_dir)
+    assert result.complete and len(result.runs) == len(seeds)
+    assert len(instances) == made, instances
+    assert len(calls) == 4 and list(scratch.iterdir()) == [] and unpacked.held_folders() == 0
+
+
+@pytest.mark.parametrize("coupling", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("engine", ["compiled", "master"])
+def test_going_on_with_the_checked_instances_gives_the_same_bits(native_fmu_dir, monkeypatch, coupling, engine):
+    from mrcosim.master.cosim import CoSimulation
+    scenario = _fuzzy([f'experiment.coupling="{coupling}"', "experiment.seeds=[2]", f'experiment.engine="{engine}"'])
+    reused = run(scenario, fmu_dir=native_fmu_dir)
+    monkeypatch.setattr(CoSimulation, "initializes_apart", lambda self: False)   # every FMU made anew for its run
+    fresh = run(scenario, fmu_dir=native_fmu_dir)
+    (a,), (b,) = reused.runs, fresh.runs
+    assert a.complete and b.complete and a.kpis == b.kpis and list(a.columns) == list(b.columns)
+    for name in a.columns:
+        assert a.columns[name].tobytes() == b.columns[name].tobytes(), name
+
+
+@pytest.mark.parametrize("failed", [True, False])
+def test_checked_instances_no_run_took_are_freed(native_fmu_dir, extractions, monkeypatch, failed):
+    import importlib
+    run_module = importlib.import_module("mrcosim.master.run")   # the package exports the function as ``run``
+    calls, scratch = extractions
+    freed = []
+
+    def boom(*args, **kwargs):
+        raise RuntimeError("boom")
+    if failed:   # between the check and the run: the output lock, say, or Ctrl-C before the first step
+        monkeypatch.setattr(run_module, "_run_plans", boom)
+    real_free = run_module.release_checked
+
+    def watching(plans):
+        freed.extend(s.name for *_, cosim, _ in plans for s in cosim.slaves.values() if s.ready)
+        real_free(plans)
+        assert all(s.fmu is None for *_, cosim, _ in plans for s in cosim.slaves.values())
+    monkeypatch.setattr(run_module, "release_checked", watching)
+    with pytest.raises(RuntimeError, match="boom") if failed else contextlib.nullcontext():
+        run(_fuzzy(["experiment.seeds=[2]"]), fmu_dir=native_fmu_dir)
+    assert sorted(freed) == (["Controller", "Damper", "Road", "Vehicle"] if failed else [])   # else the run took them
+    assert list(scratch.iterdir()) == [] and unpacked.held_folders() == 0
+
+
+def test_a_value_the_fmu_refuses_in_a_lone_run_frees_the_instances_checked_before(native_fmu_dir, extractions):
+    from mrcosim.master.cosim import ConfigurationError
+    calls, scratch = extractions
+    with pytest.raises(ConfigurationError, match=r"case 'fuzzy-seed2': FMU 'Vehicle'.*checked before any run"):
+        run(_fuzzy(["experiment.seeds=[2]", "cases.fuzzy.components.Vehicle.parameters.ms=-1"]),
+            fmu_dir=native_fmu_dir)
+    assert list(scratch.iterdir()) == [] and unpacked.held_folders() == 0
+
+
+def test_a_lease_extracts_the_description_and_this_platforms_binaries_only(native_fmu_dir, extractions):
+    import zipfile
+    from fmpy import platform
+    path = native_fmu_dir / "Damper.fmu"
+    names = zipfile.ZipFile(path).namelist()
+    assert any(n.startswith("binaries/win64/") for n in names) and any(n.startswith("sources/") for n in names)
+    with unpacked.scope():
+        folder, end = unpacked.lease(path)
+        got = sorted(str(p.relative_to(folder)) for p in Path(folder).rglob("*") if p.is_file())
+        end()
+    assert got == ["binaries/" + platform + "/Damper.so", "modelDescription.xml"]
+
+
+def test_an_unsafe_entry_the_run_would_not_extract_still_refuses_the_archive(native_fmu_dir, extractions, tmp_path):
+    import zipfile
+    bad = tmp_path / "work" / "Damper.fmu"
+    bad.parent.mkdir()
+    shutil.copy(native_fmu_dir / "Damper.fmu", bad)
+    with zipfile.ZipFile(bad, "a") as zf:
+        zf.writestr("sources/../../escape.c", "int x;")
+    calls, scratch = extractions
+    with unpacked.scope(), pytest.raises(archive.ArchiveError, match=r"'sources/\.\./\.\./escape\.c' has a '\.\.'"):
+        unpacked.lease(bad)
+    assert [p for p in scratch.iterdir() if p.name != "work"] == [] and not (tmp_path / "escape.c").exists()
+
+
+def test_a_scopes_extractions_share_one_scratch_folder_that_goes_with_the_scope(native_fmu_dir, extractions):
+    calls, scratch = extractions
+    with unpacked.scope():
+        leases = [unpacked.lease(native_fmu_dir / f"{name}.fmu") for name in ("Road", "Vehicle")]
+        parents = {Path(folder).parent for folder, _ in leases}
+        assert len(parents) == 1 and list(scratch.iterdir()) == list(parents)
+        (parent,) = parents
+        assert (parent / archive.OWNER_NOTE).is_file() and os.stat(parent).st_mode & 0o777 == 0o700
+        for _, end in leases:
+            end()
+    assert list(scratch.iterdir()) == []
+
+
+def test_the_extracted_bytes_are_the_hashed_ones(native_fmu_dir, extractions, tmp_path, monkeypatch):
+    """The archive replaced between reading and extracting: the folder holds what was hashed."""
+    copy = tmp_path / "work" / "Road.fmu"
+    copy.parent.mkdir()
+    shutil.copy(native_fmu_dir / "Road.fmu", copy)
+    real = archive.read_archive
+
+    def then_replaced(path):
+        data = real(path)
+        shutil.copy(native_fmu_dir / "Vehicle.fmu", copy)
+        return data
+    monkeypatch.setattr(archive, "read_archive", then_replaced)
+    with unpacked.scope():
+        folder, end = unpacked.lease(copy)
+        assert "Road" in (Path(folder) / "modelDescription.xml").read_text()
+        end()
+
+
+# ----------------------------------------------------------------- model descriptions once per content
+
+def test_a_model_description_is_parsed_once_per_content(native_fmu_dir, tmp_path, monkeypatch):
+    import fmpy
+    from mrcosim.master import fmpyload
+    parsed = []
+    real = fmpy.read_model_description
+
+    def counting(source, *args, **kwargs):
+        parsed.append(source)
+        return real(source, *args, **kwargs)
+    monkeypatch.setattr(fmpy, "read_model_description", counting)
+    monkeypatch.setattr(fmpyload, "_DESCRIPTIONS", {})
+    copy = tmp_path / "Road.fmu"
+    shutil.copy(native_fmu_dir / "Road.fmu", copy)
+    first = fmpyload.model_description(str(copy))
+    assert fmpyload.model_description(str(native_fmu_dir / "Road.fmu")) is first and len(parsed) == 1
+    shutil.copy(native_fmu_dir / "Vehicle.fmu", copy)   # other bytes at the same path
+    assert fmpyload.model_description(str(copy)).modelName == "Vehicle" and len(parsed) == 2
+
+
+def test_an_unreadable_model_description_is_refused_every_time(tmp_path):
+    import zipfile
+    from mrcosim.master.cosim import ConfigurationError, Slave
+    bad = tmp_path / "Bad.fmu"
+    with zipfile.ZipFile(bad, "w") as zf:
+        zf.writestr("modelDescription.xml", "<fmiModelDescription fmiVersion='2.0'><oops")
+    for _ in range(2):
+        with pytest.raises(ConfigurationError, match=f"component 'Bad': cannot read {bad}: "):
+            Slave("Bad", bad).load()

@@ -30,6 +30,12 @@ refused before a byte is written.
 ``extract(path, dest)`` checks first, then extracts into ``dest`` (created if
 missing) and returns it; on any failure (a full disk, a corrupt entry) what it
 wrote is removed and the error is one ``ArchiveError`` line naming the archive.
+It checks the entries it read from the same open archive it extracts from, so
+what is checked is what is written. ``only`` (a tuple of entry names and of
+folder prefixes ending in ``/``) extracts those entries alone, after every
+entry of the archive, extracted or not, was checked: a run needs an FMU's
+modelDescription.xml, its binaries for this platform and its resources, not
+the other platforms' binaries, its sources and documentation (issue 17).
 ``extract_temp(path)`` does the same into a new ``scratch_dir`` (what
 ``fmpy.extract`` did: every extraction of the project goes through here).
 ``entry_problems(path)`` gives every unsafe entry as text (for ``mrcosim
@@ -56,6 +62,7 @@ process is gone, which a ``kill -9`` left behind: only folders of this user
 from __future__ import annotations
 
 import contextlib
+import io
 import json
 import os
 import re
@@ -67,6 +74,7 @@ import zlib
 from pathlib import Path
 
 _DRIVE = re.compile(r"^[A-Za-z]:")
+_CONTROL = re.compile(r"[\x00-\x1f]")
 _UNIX_CREATOR = 3   # ZipInfo.create_system of archives made on Unix-like systems
 _BAD_TYPES = {stat.S_IFLNK: "a symbolic link", stat.S_IFCHR: "a character device", stat.S_IFBLK: "a block device",
               stat.S_IFIFO: "a FIFO", stat.S_IFSOCK: "a socket"}
@@ -88,7 +96,7 @@ def entry_problem(info: zipfile.ZipInfo) -> str | None:
     name = info.filename
     if not name:
         return "has an empty name"
-    if any(ord(c) < 0x20 for c in name):
+    if _CONTROL.search(name):
         return "has a control character in its name"
     if "\\" in name:
         return "has a backslash in its name (separators must be '/')"
@@ -108,9 +116,26 @@ def entry_problem(info: zipfile.ZipInfo) -> str | None:
 
 
 def _entries(path) -> list[zipfile.ZipInfo]:
+    with _open(path) as zf:
+        return zf.infolist()
+
+
+def read_archive(path) -> bytes:
+    """The bytes of the archive at ``path`` (to hash and extract the same bytes); ArchiveError as ``_open``."""
     try:
-        with zipfile.ZipFile(path) as zf:
-            return zf.infolist()
+        with open(path, "rb") as f:
+            return f.read()
+    except FileNotFoundError:
+        raise ArchiveError(f"archive {path} not found") from None
+    except OSError as exc:
+        raise ArchiveError(f"cannot read archive {path}: {exc.strerror or type(exc).__name__}") from None
+
+
+def _open(path, data: bytes | None = None) -> zipfile.ZipFile:
+    """The archive (``data``: its bytes, read before) opened for reading; ArchiveError (one line naming it) if
+    it cannot be read as a zip."""
+    try:
+        return zipfile.ZipFile(path if data is None else io.BytesIO(data))
     except FileNotFoundError:
         raise ArchiveError(f"archive {path} not found") from None
     except OSError as exc:
@@ -146,7 +171,10 @@ def size_problem(infos: list[zipfile.ZipInfo]) -> str | None:
 def entry_problems(path) -> list[str]:
     """Every unsafe entry of the archive at ``path``, one line each, and its size if unbounded (empty: safe
     to extract)."""
-    infos = _entries(path)
+    return _problems(_entries(path))
+
+
+def _problems(infos: list[zipfile.ZipInfo]) -> list[str]:
     size = size_problem(infos)
     problems, seen = [size] if size else [], set()
     for info in infos:
@@ -161,17 +189,33 @@ def entry_problems(path) -> list[str]:
 
 def check_archive(path) -> None:
     """Raise ArchiveError naming the archive and the first unsafe entry (module docstring)."""
-    problems = entry_problems(path)
+    _refuse(path, entry_problems(path))
+
+
+def _refuse(path, problems: list[str]) -> None:
     if problems:
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise ArchiveError(f"archive {path}: {problems[0]}{more}; refusing to extract it")
 
 
-def extract(path, dest) -> Path:
-    """Check the archive's entries and size, then extract it into ``dest``; returns ``dest``. On failure
-    nothing it wrote is left (``dest`` itself goes if this call created it)."""
-    check_archive(path)
-    dest = Path(dest)
+def _wanted(name: str, only: tuple[str, ...]) -> bool:
+    return any(name == o or (o.endswith("/") and name.startswith(o)) for o in only)
+
+
+def extract(path, dest, only: tuple[str, ...] | None = None, data: bytes | None = None) -> Path:
+    """Check the archive's entries and size, then extract it (``only``: those entries; module docstring) into
+    ``dest``; returns ``dest``. ``data``: the archive's bytes, read before (``read_archive``), extracted
+    instead of what the file holds now. On failure nothing it wrote is left (``dest`` itself goes if this
+    call created it)."""
+    with _open(path, data) as zf:
+        infos = zf.infolist()
+        _refuse(path, _problems(infos))
+        if only is not None:
+            infos = [i for i in infos if _wanted(i.filename, only)]
+        return _extract(zf, infos, path, Path(dest))
+
+
+def _extract(zf: zipfile.ZipFile, infos: list[zipfile.ZipInfo], path, dest: Path) -> Path:
     created = not dest.exists()
     before = None
     new: list[Path] = []   # what this call made, parents before children
@@ -179,22 +223,21 @@ def extract(path, dest) -> Path:
         dest.mkdir(parents=True, exist_ok=True)
         before = _plain_private(dest)
         root = dest.resolve()
-        with zipfile.ZipFile(path) as zf:
-            if before is not None:
-                # Nothing in dest can lead elsewhere (no other user can write there, plain files only), the names
-                # are checked and zipfile writes no links: the per-entry resolve below, a third of the cost of
-                # extracting an FMU, can only find what it finds here (issue 17).
-                for info in zf.infolist():
-                    zf.extract(info, root)
-            else:
-                for info in zf.infolist():
-                    target = (root / info.filename).resolve()
-                    if target != root and root not in target.parents:   # a symlink already in dest, say
-                        raise ArchiveError(f"archive {path}: entry {info.filename!r} would be written outside "
-                                           f"{dest}")
-                    new += [p for p in [*reversed(target.relative_to(root).parents), target.relative_to(root)]
-                            if p != Path(".") and not (root / p).exists()]
-                    zf.extract(info, root)
+        if before is not None:
+            # Nothing in dest can lead elsewhere (no other user can write there, plain files only), the names
+            # are checked and zipfile writes no links: the per-entry resolve below, a third of the cost of
+            # extracting an FMU, can only find what it finds here (issue 17).
+            for info in infos:
+                zf.extract(info, root)
+        else:
+            for info in infos:
+                target = (root / info.filename).resolve()
+                if target != root and root not in target.parents:   # a symlink already in dest, say
+                    raise ArchiveError(f"archive {path}: entry {info.filename!r} would be written outside "
+                                       f"{dest}")
+                new += [p for p in [*reversed(target.relative_to(root).parents), target.relative_to(root)]
+                        if p != Path(".") and not (root / p).exists()]
+                zf.extract(info, root)
     except BaseException as exc:
         if created:
             shutil.rmtree(dest, ignore_errors=True)
@@ -228,12 +271,14 @@ def _plain_private(folder: Path) -> set[str] | None:
     return set(names)
 
 
-def extract_temp(path, prefix: str = "mrcosim-fmu-") -> Path:
+def extract_temp(path, prefix: str = "mrcosim-fmu-", only: tuple[str, ...] | None = None, data: bytes | None = None,
+                 inside: Path | None = None) -> Path:
     """``extract`` into a new scratch folder (``scratch_dir``: a kill -9's is removed later; this one is
-    removed again if the extraction fails); returns it."""
-    folder = scratch_dir(prefix)
+    removed again if the extraction fails); returns it. ``inside``: a new private folder in that folder
+    instead (a scratch folder holding several extractions: master/unpacked.py)."""
+    folder = Path(tempfile.mkdtemp(prefix=prefix, dir=inside)) if inside is not None else scratch_dir(prefix)
     try:
-        return extract(path, folder)
+        return extract(path, folder, only, data)
     except BaseException:
         shutil.rmtree(folder, ignore_errors=True)
         raise

@@ -163,7 +163,7 @@ from fmpy.fmi3 import FMU3Model, FMU3Slave, fmi3Boolean, fmi3Float64
 
 from ..archive import ArchiveError
 from . import unpacked
-from .fmpyload import fast   # fmpy's function table once per class
+from .fmpyload import fast, model_description   # fmpy's function table once per class, descriptions once per content
 from ..physics.limits import INT32_MAX, INT32_MIN
 from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
 from .me import MeError, MeSolver, MeSystem, Transfer, transfer_order
@@ -219,6 +219,7 @@ class Slave:
     choices: dict = field(default_factory=dict)   # selector -> names of codes 1, 2, ... (spec.SELECTOR_TYPE)
     interface: str = "cs"   # "cs": co-simulation; "me": Model Exchange, integrated by the master (master/me.py)
     release: object = None   # ends the lease of ``unzipdir`` (master/unpacked.py)
+    ready: bool = False      # instantiated and initialized by the range check for the run to go on with
 
     def load(self):
         """Read the model description of ``path``: an FMU file, or an FMU's unpacked folder."""
@@ -226,7 +227,7 @@ class Slave:
             raise ConfigurationError(f"component '{self.name}': FMU file {self.path} not found "
                                      f"(build the FMUs with `mrcosim build`)")
         try:
-            self.md = read_model_description(str(self.path))
+            self.md = model_description(str(self.path))
         except Exception as exc:  # fmpy raises bare Exceptions for unreadable archives
             raise ConfigurationError(f"component '{self.name}': cannot read {self.path}: {exc}") from None
         if self.interface == "me" and self.md.modelExchange is None:
@@ -320,6 +321,7 @@ class Slave:
                 self.call(f"setString({name})", time, lambda: self.fmu.setString(vr, [value]))
 
     def free(self):
+        self.ready = False
         if _LOG_ROUTES.get(self.name) is self:
             _LOG_ROUTES.pop(self.name)
         if self.fmu is not None:
@@ -923,6 +925,7 @@ class CoSimulation:
         self._schedule: Schedule | None = None
         self._bound = None
         self._propagated_at = -1
+        self.reuse_checked = False   # set by run(): the range check's instances become this run's (run.py)
 
     # ---------------------------------------------------------- structure
     def _resolve_connections(self):
@@ -1034,8 +1037,14 @@ class CoSimulation:
         if self.coupling == "sequential-transfer" and any(s.step_multiple != 1 for s in self.slaves.values()):
             raise ConfigurationError("coupling 'sequential-transfer' is single-rate: step multiples must be 1")
         try:
+            apart = self.initializes_apart()
+            for slave in self.slaves.values():
+                if slave.ready and not apart:   # never handed over here (run.check_parameter_ranges): made anew
+                    slave.free()
             for name in self.order:
                 slave = self.slaves[name]
+                if slave.ready:   # what follows, done by the range check with the same values
+                    continue
                 slave.instantiate(self.start_time, self.stop_time)
                 slave.set_values(self.parameters.get(name, {}), self.start_time)
                 slave.call("enterInitializationMode", self.start_time, slave.fmu.enterInitializationMode)
@@ -1050,7 +1059,9 @@ class CoSimulation:
                 self._transfer_sequential()
             for name in self.order:
                 slave = self.slaves[name]
-                slave.call("exitInitializationMode", self.start_time, slave.fmu.exitInitializationMode)
+                if not slave.ready:
+                    slave.call("exitInitializationMode", self.start_time, slave.fmu.exitInitializationMode)
+                slave.ready = False
             if self.me_system is not None:
                 self._me(lambda: self.me_system.start(self.start_time))
                 for member in self.me_system.members:
@@ -1060,6 +1071,13 @@ class CoSimulation:
         except Exception:
             self.terminate()
             raise
+
+    def initializes_apart(self) -> bool:
+        """True if each FMU's initialization involves no other FMU: instantiate, set its values, enter and exit
+        initialization mode, nothing exchanged in between (Jacobi, Gauss-Seidel, co-simulation only). Then an
+        instance the range check initialized with the run's values is in the state this run would bring a new
+        one to, and the run goes on with it (run.check_parameter_ranges)."""
+        return self.coupling in ("jacobi", "gauss-seidel") and not self.me_names
 
     def _me(self, fn):
         try:

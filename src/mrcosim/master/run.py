@@ -6,7 +6,9 @@ bad input fails fast and writes nothing: the scenario, the system, the
 output folder (``results.check_output``) and every FMU parameter value, the
 last by instantiating and initializing each distinct (FMU, values) of every
 run once (``check_parameter_ranges``: the FMU's own range checks, whatever
-its flavour or vendor).
+its flavour or vendor). A lone run (one case, one seed) whose FMUs initialize
+apart goes on with the instances its check made, so each FMU is instantiated
+once, as a run without the check would (``CoSimulation.initializes_apart``).
 
 Ctrl-C (SIGINT) during ``run`` only asks to stop (``interruptible``): the
 run in progress stops at its next communication point and is kept as
@@ -19,7 +21,6 @@ from __future__ import annotations
 
 import contextlib
 import math
-import shutil
 import signal
 import sys
 import threading
@@ -320,29 +321,47 @@ def check_parameter_ranges(plans, checked: set | None = None) -> None:
     """Instantiate and initialize each distinct (component, FMU, values) of every run once, then free it, so
     that a value only the FMU checks (a range, say ``ms = -1``) fails before the first run steps.
     ConfigurationError naming the run, the FMU and its message. ``checked``: the keys that passed in earlier
-    calls on the same FMU files (a sweep worker's, sweep/point.py), skipped and added to."""
+    calls on the same FMU files (a sweep worker's, sweep/point.py), skipped and added to.
+
+    A plan whose ``cosim.reuse_checked`` is set (``run()`` sets it on a lone plan) and whose FMUs initialize
+    apart (``CoSimulation.initializes_apart``) keeps its checked instances, initialized (``Slave.ready``):
+    its run goes on from them instead of making each FMU again (issue 17: a second instantiation of every
+    FMU was a fifth of a 10 s run's CPU). ``release_checked`` frees what no run took."""
     seen = set() if checked is None else checked
-    for case, seed, cosim, _ in plans:
-        for name, slave in cosim.slaves.items():
-            values = cosim.parameters.get(name, {})
-            key = (name, str(slave.path), repr(sorted(values.items())), cosim.start_time, cosim.stop_time)
-            if key in seen:
-                continue
-            label = case.name if seed is None else f"{case.name}-seed{seed}"
-            try:
-                slave.instantiate(cosim.start_time, cosim.stop_time)
-                slave.set_values(values, cosim.start_time)
-                slave.call("enterInitializationMode", cosim.start_time, slave.fmu.enterInitializationMode)
-                slave.call("exitInitializationMode", cosim.start_time, slave.fmu.exitInitializationMode)
-            except CoSimulationError as exc:
-                raise ConfigurationError(f"case '{label}': {exc} (checked before any run started)") from None
-            else:
-                seen.add(key)
-            finally:
+    try:
+        for case, seed, cosim, _ in plans:
+            keep = getattr(cosim, "reuse_checked", False) and cosim.initializes_apart()
+            for name, slave in cosim.slaves.items():
+                values = cosim.parameters.get(name, {})
+                key = (name, str(slave.path), repr(sorted(values.items())), cosim.start_time, cosim.stop_time)
+                if key in seen:
+                    continue
+                label = case.name if seed is None else f"{case.name}-seed{seed}"
+                try:
+                    slave.instantiate(cosim.start_time, cosim.stop_time)
+                    slave.set_values(values, cosim.start_time)
+                    slave.call("enterInitializationMode", cosim.start_time, slave.fmu.enterInitializationMode)
+                    slave.call("exitInitializationMode", cosim.start_time, slave.fmu.exitInitializationMode)
+                except CoSimulationError as exc:
+                    raise ConfigurationError(f"case '{label}': {exc} (checked before any run started)") from None
+                else:
+                    seen.add(key)
+                    slave.ready = keep
+                finally:
+                    if not slave.ready:
+                        slave.free()
+    except BaseException:
+        release_checked(plans)
+        raise
+
+
+def release_checked(plans) -> None:
+    """Free the instances ``check_parameter_ranges`` kept for a run that did not take them (an error, Ctrl-C
+    before the run, the output folder's lock held by another run)."""
+    for _, _, cosim, _ in plans:
+        for slave in getattr(cosim, "slaves", {}).values():
+            if slave.ready:
                 slave.free()
-                if slave.unzipdir and slave.unzipdir != str(slave.path):   # an unpacked FMU folder is not ours
-                    shutil.rmtree(slave.unzipdir, ignore_errors=True)
-                    slave.unzipdir = None
 
 
 def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
@@ -360,15 +379,20 @@ def run(source, *, overrides: list[str] | None = None, fmu_dir=None, out=None,
     # unpacked.scope: each FMU extracted once for the range checks and every run (master/unpacked.py)
     with interruptible() as stop, unpacked.scope():
         system, plans = prepare(scenario, fmu_dir)
-        check_parameter_ranges(plans, checked)
-        with output_lock(Path(out)) if out is not None else contextlib.nullcontext():
-            result = _run_plans(scenario, plans, stop, progress)
-            if out is not None and result.runs:   # interrupted before the first step: nothing replaces the old
-                try:
-                    write_results(result, Path(out), plots)
-                except OutputError as exc:
-                    exc.result = result   # a full disk loses the files, not what was computed
-                    raise
+        if len(plans) == 1 and isinstance(plans[0][2], CoSimulation):   # its run follows the check at once
+            plans[0][2].reuse_checked = True
+        try:
+            check_parameter_ranges(plans, checked)
+            with output_lock(Path(out)) if out is not None else contextlib.nullcontext():
+                result = _run_plans(scenario, plans, stop, progress)
+                if out is not None and result.runs:   # interrupted before the first step: nothing replaces the old
+                    try:
+                        write_results(result, Path(out), plots)
+                    except OutputError as exc:
+                        exc.result = result   # a full disk loses the files, not what was computed
+                        raise
+        finally:
+            release_checked(plans)
     if result.interrupted:
         raise RunInterrupted(result)
     return result
