@@ -6,9 +6,11 @@
 The same K points (paper-table4 'fuzzy', one road seed, K body masses) run
 three ways, in this process:
 
-* serial: ``point.run_point`` called K times in this process (no Dask);
-* a LocalCluster of 1 worker process, then of 2, through ``Engine.map``.
-  Each cluster is started and warmed first (one point per worker, so the
+* serial: ``point.run_point`` called K times in this process;
+* the engine's local worker processes (``local.LocalPool``), 1 worker then 2, and
+  with ``--cluster`` also the Dask LocalCluster of 1 then 2 (``Engine(cluster=True)``, the
+  engine before issue 17's local pool), through ``Engine.map``.
+  Each engine is started and warmed first (one point per worker, so the
   bundle is on disk and the FMU code imported there): start-up is reported
   on its own, not mixed into the per-point figures.
 
@@ -32,9 +34,11 @@ this process.
 ``--yardstick`` (issue 17 item 3): only ``bench_yardstick``, the sweep on 2
 workers against a ``multiprocessing.Pool(2)`` mapping ``mrcosim.master.run.run``
 over the same points, back to back, with the ratio of points per hour, the CPU
-of both process trees and whether the KPIs are bit-identical:
+of both process trees and whether the KPIs are bit-identical; ``--cluster`` adds
+the same sweep on the Dask LocalCluster (the engine before the local pool) as a
+third, the baseline measured beside the other two:
 
-    .venv/bin/python tools/bench_sweep.py --yardstick --points 16 --stop-time 10 --repeats 3
+    .venv/bin/python tools/bench_sweep.py --yardstick --points 16 --stop-time 10 --repeats 3 --cluster
 
 Nothing is asserted; figures are printed (and written with --json).
 """
@@ -79,12 +83,12 @@ def timed_map(engine, tasks, bundle) -> tuple[float, list[dict]]:
     return time.perf_counter() - t, results
 
 
-def _rss() -> int:
+def _rss(pids) -> list[float]:
     import psutil
-    return psutil.Process().memory_info().rss
+    return sorted(psutil.Process(pid).memory_info().rss / 2**20 for pid in pids)
 
 
-def bench_engine(k: int, stop_time: float, engine: str = "master") -> dict:
+def bench_engine(k: int, stop_time: float, engine: str = "master", cluster: bool = False) -> dict:
     import tempfile
     from mrcosim.sweep.engine import Engine
     from mrcosim.sweep.point import run_point
@@ -101,25 +105,27 @@ def bench_engine(k: int, stop_time: float, engine: str = "master") -> dict:
     kpis = [r["kpis"] for r in serial]
     out = {"points": k, "stop_time": stop_time, "engine": engine, "serial_s": serial_s, "point_s": serial_s / k,
            "point_cpu_s": sum(r["cpu_time"] for r in serial) / k, "load_before": os.getloadavg()[0]}
-    for n in (1, 2):
-        t = time.perf_counter()
-        with Engine(workers=n, cluster=True) as engine:
-            start_s = time.perf_counter() - t
-            timed_map(engine, warm[:1] if n == 1 else warm[1:1 + n], bundle)
-            par_s, results = timed_map(engine, work, bundle)
-            rss = engine.client.run(_rss)
-        by_key = {r["key"]: r["kpis"] for r in results}
-        identical = [by_key[task.key] for task in work] == kpis
-        inside = sum(r["wall_time"] for r in results)
-        out[f"workers_{n}"] = {"startup_s": start_s, "time_s": par_s, "efficiency": serial_s / (n * par_s),
-                               # busy time outside the point function, per point: scheduling, transfer, results
-                               "engine_overhead_per_point_s": (n * par_s - inside) / k,
-                               "point_cpu_s": sum(r["cpu_time"] for r in results) / k,
-                               "point_wall_s": inside / k,
-                               "kpis_identical_to_serial": identical, "load": os.getloadavg()[0],
-                               "worker_rss_mb": sorted(v / 2**20 for v in rss.values())}
-    out["overhead_per_point_s"] = (out["workers_1"]["time_s"] - serial_s) / k
-    out["points_per_hour_2_workers"] = 3600.0 * k / out["workers_2"]["time_s"]
+    for kind in ("pool", "cluster") if cluster else ("pool",):
+        for n in (1, 2):
+            t = time.perf_counter()
+            # a worker process even for n = 1 (Engine(workers=1) alone would run in this process)
+            with Engine(workers=n, cluster="dask" if kind == "cluster" else "pool") as e:
+                start_s = time.perf_counter() - t
+                timed_map(e, warm[:1] if n == 1 else warm[1:1 + n], bundle)
+                par_s, results = timed_map(e, work, bundle)
+                rss = _rss(e.worker_pids())
+            by_key = {r["key"]: r["kpis"] for r in results}
+            identical = [by_key[task.key] for task in work] == kpis
+            inside = sum(r["wall_time"] for r in results)
+            out[f"{kind}_{n}"] = {"startup_s": start_s, "time_s": par_s, "efficiency": serial_s / (n * par_s),
+                                  # busy time outside the point function, per point: scheduling, transfer, results
+                                  "engine_overhead_per_point_s": (n * par_s - inside) / k,
+                                  "point_cpu_s": sum(r["cpu_time"] for r in results) / k,
+                                  "point_wall_s": inside / k,
+                                  "kpis_identical_to_serial": identical, "load": os.getloadavg()[0],
+                                  "worker_rss_mb": rss}
+    out["overhead_per_point_s"] = (out["pool_1"]["time_s"] - serial_s) / k
+    out["points_per_hour_2_workers"] = 3600.0 * k / out["pool_2"]["time_s"]
     return out
 
 
@@ -129,7 +135,7 @@ def _yardstick_point(scenario) -> dict:
     return {k: float(v) for k, v in run(scenario).runs[0].kpis.items()}
 
 
-def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
+def bench_yardstick(k: int, stop_time: float, repeats: int = 1, cluster: bool = False) -> dict:
     """``mrcosim sweep`` on 2 workers against the yardstick, back to back, ``repeats`` times each (alternating):
     a ``multiprocessing.Pool(2)`` mapping ``mrcosim.master.run.run`` over the same K points, from this process.
 
@@ -150,7 +156,7 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
     def cpu() -> float:   # this process and its finished children (the pool's, the cluster's workers)
         return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
                                                      resource.getrusage(resource.RUSAGE_CHILDREN)))
-    sweeps, pools, sweep_cpu, pool_cpu = [], [], [], []
+    sweeps, pools, sweep_cpu, pool_cpu, clusters, cluster_cpu = [], [], [], [], [], []
     for i in range(repeats):
         c = cpu()
         t = time.perf_counter()
@@ -164,6 +170,14 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
         outcome = run_sweep(sweep, tmp / f"out{i}", workers=2, progress=False, plots=False)
         sweeps.append(time.perf_counter() - t)
         sweep_cpu.append(cpu() - c)
+        if cluster:   # the same sweep on the Dask LocalCluster: the engine before the local pool, the baseline
+            c = cpu()
+            t = time.perf_counter()
+            old = run_sweep(sweep, tmp / f"cluster{i}", workers=2, progress=False, plots=False,
+                            engine_options={"cluster": "dask"})
+            clusters.append(time.perf_counter() - t)
+            cluster_cpu.append(cpu() - c)
+            assert [r["key"] for r in old.rows] == [r["key"] for r in outcome.rows]
     by_key = {task.key: i for i, task in enumerate(tasks)}
     rows = sorted((r for r in outcome.rows if r["key"] in by_key), key=lambda r: by_key[r["key"]])
     sweep_kpis = [{name: r[name] for name in yard[0]} for r in rows]
@@ -172,9 +186,14 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1) -> dict:
     with Engine(workers=2) as engine:
         timed_map(engine, tasks[:2], bundle)   # warm: bundle folder made, FMU code imported on both
         par_s, par = timed_map(engine, tasks, bundle)
+    old_kpis = [{name: r[name] for name in yard[0]} for r in
+                sorted((r for r in old.rows if r["key"] in by_key), key=lambda r: by_key[r["key"]])] if cluster else None
     return {"points": k, "stop_time": stop_time, "pool_s": pools, "sweep_s": sweeps,
             "pool_cpu_s": pool_cpu, "sweep_cpu_s": sweep_cpu,
             "ratio_points_per_hour": [p / s for p, s in zip(pools, sweeps)],
+            "cluster_s": clusters, "cluster_cpu_s": cluster_cpu,
+            "cluster_ratio_points_per_hour": [p / s for p, s in zip(pools, clusters)],
+            "cluster_kpis_identical": old_kpis == yard if cluster else None,
             "kpis_identical": sweep_kpis == yard and len(rows) == k,
             "serial_s": serial_s, "warm_2_workers_s": par_s, "efficiency": serial_s / (2 * par_s),
             "engine_kpis_identical": sorted(map(str, (r["kpis"] for r in par))) == sorted(map(str, yard))
@@ -238,30 +257,37 @@ def main(argv=None) -> int:
     ap.add_argument("--yardstick", action="store_true",
                     help="only the sweep on 2 workers against multiprocessing.Pool(2) over run() (issue 17)")
     ap.add_argument("--repeats", type=int, default=3, help="back-to-back pairs for --yardstick")
+    ap.add_argument("--cluster", action="store_true",
+                    help="also the Dask LocalCluster (Engine(cluster='dask'), the engine before the local pool)")
     args = ap.parse_args(argv)
     if args.yardstick:
-        y = bench_yardstick(args.points, args.stop_time, args.repeats)
+        y = bench_yardstick(args.points, args.stop_time, args.repeats, args.cluster)
         print(f"{y['points']} points of {y['stop_time']:g} s (load average {y['load']:.1f} on {os.cpu_count()} cores), "
               f"back to back, whole (start-up included):")
         for p, s_, r in zip(y["pool_s"], y["sweep_s"], y["ratio_points_per_hour"]):
             print(f"  Pool(2) over run(): {p:.2f} s; sweep on 2 workers: {s_:.2f} s; "
                   f"points per hour sweep / Pool(2): {r:.3f}")
+        for c_, r in zip(y["cluster_s"], y["cluster_ratio_points_per_hour"]):
+            print(f"  baseline, the sweep on the Dask LocalCluster of 2: {c_:.2f} s; points per hour / Pool(2): {r:.3f}")
         print(f"  CPU (this process and its children), Pool(2): {', '.join(f'{c:.1f}' for c in y['pool_cpu_s'])} s; "
-              f"sweep: {', '.join(f'{c:.1f}' for c in y['sweep_cpu_s'])} s")
+              f"sweep: {', '.join(f'{c:.1f}' for c in y['sweep_cpu_s'])} s"
+              + (f"; LocalCluster: {', '.join(f'{c:.1f}' for c in y['cluster_cpu_s'])} s" if y["cluster_s"] else ""))
+        if y["cluster_s"]:
+            print(f"  KPIs of the LocalCluster sweep identical to the Pool(2)'s run(): {y['cluster_kpis_identical']}")
         print(f"  KPIs of the sweep identical to the Pool(2)'s run(): {y['kpis_identical']}")
         print(f"  engine, warm: in process {y['serial_s']:.2f} s, 2 workers {y['warm_2_workers_s']:.2f} s, "
               f"parallel efficiency {y['efficiency']:.3f}; KPIs identical: {y['engine_kpis_identical']}")
         if args.json:
             args.json.write_text(json.dumps({"yardstick": y}, indent=1) + "\n")
         return 0
-    res = {"engine": bench_engine(args.points, args.stop_time, args.engine)}
+    res = {"engine": bench_engine(args.points, args.stop_time, args.engine, args.cluster)}
     e = res["engine"]
     print(f"{e['points']} points of {e['stop_time']:g} s simulated (engine {e['engine']}), "
           f"{e['point_s']:.2f} s each serially, CPU {e['point_cpu_s']:.2f} s "
           f"(load average {e['load_before']:.1f} on {os.cpu_count()} cores)")
-    for n in (1, 2):
-        w = e[f"workers_{n}"]
-        print(f"  {n} worker(s): {w['time_s']:.2f} s (start-up {w['startup_s']:.1f} s), efficiency "
+    for name in [k_ for k_ in e if k_.startswith(("pool_", "cluster_"))]:
+        w, n = e[name], int(name.rsplit("_", 1)[1])
+        print(f"  {'local pool' if name.startswith('pool') else 'Dask LocalCluster'}, {n} worker(s): {w['time_s']:.2f} s (start-up {w['startup_s']:.1f} s), efficiency "
               f"{w['efficiency']:.3f}, KPIs identical to serial: {w['kpis_identical_to_serial']} "
               f"(load {w['load']:.1f}); per point in the worker {w['point_wall_s']:.2f} s wall, {w['point_cpu_s']:.2f} s CPU; "
               f"engine time outside the points {1e3 * w['engine_overhead_per_point_s']:.0f} ms per point; "

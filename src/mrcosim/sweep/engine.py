@@ -1,15 +1,20 @@
-"""The engine: run point tasks in this process, on a LocalCluster, or on an existing Dask cluster.
+"""The engine: run point tasks in this process, on local worker processes, or on a Dask cluster.
 
-One function runs every point (``point.run_point``), wherever it runs:
+One function runs every point (``point.run_point``), wherever it runs, and one interface
+(``Engine.map``) serves every caller (``study``, ``runs``, ``tune``), whichever way runs the points:
 
-* ``Engine(workers=1)``: in this process, one point after the other (no Dask);
-* ``Engine(workers=N)``: a ``distributed.LocalCluster`` of N worker processes
-  with one thread each (the FMUs and the pure-Python physics hold the GIL, so
-  threads would not run points side by side). It speaks TLS with credentials
-  made for this engine alone (``Security.temporary()``: a key and a self-signed
-  certificate in memory, never on disk), so no other local process, of this
-  user or another, can join it or submit to it; it has no dashboard unless
-  ``dashboard=True`` (and then on 127.0.0.1 only);
+* ``Engine(workers=1)``: in this process, one point after the other;
+* ``Engine(workers=N)``: N worker processes of the standard library on anonymous pipes
+  (``local.LocalPool``: spawned, one point at a time each, a worker that dies replaced and its point run
+  again, nothing listening on any port). It starts in the time a ``multiprocessing.Pool`` takes, a
+  LocalCluster took 3.7-4.2 s of CPU more (docs/sweeps.md, "The engine");
+* ``Engine(workers=N, cluster=True)``, or ``dashboard=True``: a ``distributed.LocalCluster`` of N worker
+  processes with one thread each (the FMUs and the pure-Python physics hold the GIL, so threads would
+  not run points side by side), for its dashboard and for measuring it beside the local pool. It
+  speaks TLS with credentials made for this engine alone (``Security.temporary()``: a key and a
+  self-signed certificate in memory, never on disk), so no other local process, of this user or
+  another, can join it or submit to it; it has no dashboard unless ``dashboard=True`` (and then on
+  127.0.0.1 only);
 * ``Engine(scheduler="tls://host:8786")`` or ``DASK_SCHEDULER_ADDRESS``: the
   workers of an existing cluster (``dask scheduler``, ``dask worker``,
   dask-jobqueue), reached with the CA, certificate and key of ``security``
@@ -19,19 +24,20 @@ One function runs every point (``point.run_point``), wherever it runs:
   authentication at all: the engine says so (``insecure``) and docs/sweeps.md
   shows only the TLS set-up.
 
-The bundle is scattered once to every worker (``broadcast=True``); each task
-refers to it, so it crosses the network once per worker, not once per point.
+On Dask the bundle is scattered once to every worker (``broadcast=True``); each task
+refers to it, so it crosses the network once per worker, not once per point (the local pool
+sends it once down each worker's pipe).
 A point that raises fails the same way every time, so tasks get no ``retries``:
 ``run_point`` turns any failure of the point into a failed result, and only a
 worker that dies mid-point (killed, out of memory, machine lost) makes the
-scheduler run the point again elsewhere (``distributed.scheduler.allowed-failures``
-times, 3 by default), after which it is ``lost``. What comes back from a worker
+engine run the point again elsewhere (Dask: ``distributed.scheduler.allowed-failures``
+times, 3 by default; the local pool: as many), after which it is ``lost``. What comes back from a worker
 is not trusted: each result goes through ``point.check_result`` (names its
 point and bundle, every KPI a finite float) or the point is failed with the
-reason. Results are handed to ``on_result`` as they complete (``as_completed``),
+reason. Results are handed to ``on_result`` as they complete,
 in completion order; callers that need the submission order sort by task.
-Ctrl-C (KeyboardInterrupt) cancels what has not finished and closes the
-cluster; the caller keeps what ``on_result`` received.
+Ctrl-C (KeyboardInterrupt) cancels what has not finished and stops the workers
+(closes the cluster); the caller keeps what ``on_result`` received.
 """
 from __future__ import annotations
 
@@ -89,21 +95,28 @@ class Engine:
     """Context manager around the chosen way of running points (see the module docstring)."""
 
     def __init__(self, workers: int | None = None, scheduler: str | None = None, *, client=None,
-                 cluster: bool = False, security=None, dashboard: bool = False):
+                 cluster: bool | str = False, security=None, dashboard: bool = False):
         self.scheduler = scheduler or os.environ.get("DASK_SCHEDULER_ADDRESS") or None
         self.workers = int(workers) if workers else default_workers()
         if self.workers < 1:
             raise ValueError(f"workers must be >= 1, got {workers!r}")
         self.security = security     # for ``scheduler``; None: the Dask configuration's
         self.dashboard = dashboard   # the LocalCluster's, on 127.0.0.1:8787
-        self.force_cluster = cluster   # a LocalCluster even for one worker (benchmarks of the engine itself)
+        if cluster not in (False, True, "dask", "pool"):
+            raise ValueError(f"cluster must be False, True, 'dask' or 'pool', got {cluster!r}")
+        # True or "dask": a LocalCluster, "pool": the local pool, even for one worker (tests, benchmarks)
+        self.force_cluster = bool(cluster)
         self.client = client
         self._own_client = client is None
         self._cluster = None
-        self._scratch = None   # the LocalCluster workers' temp dir
+        self._pool = None      # the local worker processes (local.LocalPool)
+        self._scratch = None   # the local workers' temp dir (pool or LocalCluster)
         self._shared: dict[str, object] = {}   # bundle digest -> its scattered future
         self._reusing = False   # in process: this engine asked for bundle folders to be reused
         self._plugin = None     # on workers: the name of this engine's BundleFolders plugin
+        # this machine's worker processes of the standard library, not Dask (module docstring)
+        self.local_pool = client is None and self.scheduler is None and not dashboard and (
+            cluster == "pool" or not cluster and self.workers > 1)
 
     @property
     def in_process(self) -> bool:
@@ -112,11 +125,22 @@ class Engine:
     def describe(self) -> str:
         if self.in_process:
             return "in this process"
+        if self.local_pool:
+            return f"{self.workers} local worker processes"
         if self.client is not None and not self._own_client:
             return f"the given Dask client ({len(self.client.scheduler_info()['workers'])} workers)"
         if self.scheduler:
             return f"the Dask scheduler at {self.scheduler}"
         return f"a local Dask cluster of {self.workers} worker processes"
+
+    def worker_pids(self) -> list[int]:
+        """The process ids of the workers (this process's own when in process; a remote cluster's are another
+        machine's): for benchmarks and tests that watch or kill them."""
+        if self.in_process:
+            return [os.getpid()]
+        if self._pool is not None:
+            return self._pool.pids()
+        return sorted(self.client.run(os.getpid).values())
 
     def __enter__(self) -> "Engine":
         if self.in_process:
@@ -125,6 +149,16 @@ class Engine:
             return self
         if self.client is not None:
             self._reuse_on_workers()
+            return self
+        if self.local_pool:
+            from .local import LocalPool
+            self._scratch = str(scratch_dir("mrcosim-engine-"))   # names its owner: a kill -9's is removed later
+            try:
+                with temp_dir_env(self._scratch):   # the workers' TMPDIR from before their interpreter starts
+                    self._pool = LocalPool(self.workers, self._scratch)
+            except BaseException:
+                self.close()
+                raise
             return self
         import dask
         from distributed import Client, LocalCluster
@@ -195,6 +229,9 @@ class Engine:
         if self._cluster is not None:
             self._cluster.close()
             self._cluster = None
+        if self._pool is not None:
+            self._pool.close()
+            self._pool = None
         if self._scratch is not None:
             shutil.rmtree(self._scratch, ignore_errors=True)
             self._scratch = None
@@ -211,6 +248,20 @@ class Engine:
                 on_result(task, check_result(task, bundle, run_point(task, bundle), expected_kpis(task, expected)))
                 if progress is not None:
                     progress.update(1)
+            return
+        if self._pool is not None:
+            expected = {}
+
+            def outcome(index: int, kind: str, value) -> None:
+                task = tasks[index]
+                if kind == "result":
+                    result = check_result(task, bundle, value, expected_kpis(task, expected))
+                else:
+                    result = _failure(task, kind, value)
+                on_result(task, result)
+                if progress is not None:
+                    progress.update(1)
+            self._pool.run(run_point, tasks, bundle, outcome)
             return
         from distributed import as_completed
         client = self.client
@@ -256,6 +307,14 @@ def _outcome(future, task: PointTask, bundle: Bundle, expected: dict) -> dict:
     what = "the engine could not run the point" if lost else "the point raised"
     return {"key": task.key, "kpis": {}, "status": STATUS_LOST if lost else STATUS_FAILED, "wall_time": 0.0,
             "error": f"{what}: {type(exc).__name__}: " + " ".join(str(exc).split())}
+
+
+def _failure(task: PointTask, kind: str, reason: str) -> dict:
+    """The result of a point the local pool could not get a result for: ``kind`` is local.LocalPool's."""
+    what = {"raised": "the point raised", "rejected": "rejected the worker's result",
+            "lost": "the engine could not run the point"}[kind]
+    return {"key": task.key, "kpis": {}, "status": STATUS_LOST if kind == "lost" else STATUS_FAILED,
+            "wall_time": 0.0, "error": f"{what}: {reason}"}
 
 
 def expected_kpis(task: PointTask, cache: dict) -> tuple[str, ...]:
