@@ -446,8 +446,8 @@ def test_shipped_sweep_and_tune_files_load(path, fmu_dir):
         assert len(sweep.points()) >= 2
 
 
-def test_sigint_on_a_local_cluster_stops_cleanly_keeps_points_and_exits_130(tmp_path, fmu_dir):
-    """A real SIGINT to `mrcosim sweep --workers 2`: cluster closed (no worker left), points kept, 130."""
+def test_sigint_on_local_workers_stops_cleanly_keeps_points_and_exits_130(tmp_path, fmu_dir):
+    """A real SIGINT to `mrcosim sweep --workers 2` (the local pool): no worker left, points kept, 130."""
     from process_harness import interrupt_when, no_process_left
     path = sweep_file(tmp_path, cases=["passive", "fuzzy"], seeds=[2, 3, 4], fixed={"experiment.stop_time": 1.0},
                       grid={MS: [350.0, 400.0, 450.0]})

@@ -89,6 +89,11 @@ class Evil:
         return (os.system, ("true",))
 
 
+def forge(task, bundle):
+    """What a malicious worker returns: a result that looks ok, without any KPI."""
+    return {"key": task.key, "bundle": bundle.digest, "kpis": {}, "status": "ok", "error": "", "wall_time": 0.1}
+
+
 def return_a_global(task, bundle):
     return {"key": task.key, "evil": Evil()}
 
@@ -157,6 +162,14 @@ def test_a_point_that_raises_is_failed_once_not_retried(pool, points, monkeypatc
     assert calls.read_text() == "x"
 
 
+def test_a_forged_ok_result_is_checked_on_arrival_and_stored_as_failed(pool, points, monkeypatch):
+    tasks, bundle = points
+    monkeypatch.setattr(engine_module, "run_point", forge)
+    (result,) = collect(pool, tasks[:1], bundle)
+    assert result["status"] == "failed"
+    assert result["error"].startswith("rejected the worker's result: KPI(s) missing: ")
+
+
 def test_a_reply_that_names_a_global_is_rejected_unread(pool, points, monkeypatch, tmp_path):
     tasks, bundle = points
     monkeypatch.setattr(engine_module, "run_point", return_a_global)
@@ -174,20 +187,25 @@ def test_plain_data_passes_the_unpickler_and_a_class_does_not():
 
 
 def test_workers_hold_no_inet_socket_and_the_engine_opens_no_port(points):
+    """Nothing listens: the workers have no inet socket at all, and this process no listening socket more than
+    before (other tests' servers in this process may come and go with connections, never with listeners here)."""
     import psutil
     tasks, bundle = points
     me = psutil.Process()
-    before = {(c.laddr, c.status) for c in me.net_connections(kind="inet")}
+
+    def listening(process):
+        return {c.laddr for c in process.net_connections(kind="all") if c.status == psutil.CONN_LISTEN}
+    before = listening(me)
     raw = []
     with Engine(workers=2) as engine:
         engine._pool.run(where_am_i, tasks[:2], bundle, lambda i, kind, value: raw.append((kind, value)))
-        during = {(c.laddr, c.status) for c in me.net_connections(kind="inet")}
+        during = listening(me)
         workers = [psutil.Process(pid) for pid in engine.worker_pids()]
-        listening = [c for w in workers for c in w.net_connections(kind="all") if c.status == psutil.CONN_LISTEN]
+        theirs = [c for w in workers for c in w.net_connections(kind="all") if c.status == psutil.CONN_LISTEN]
     assert [kind for kind, _ in raw] == ["result", "result"]
     assert all(value["inet"] == 0 for _, value in raw)
     assert during == before
-    assert listening == []
+    assert theirs == []
 
 
 def test_the_workers_temp_dir_is_the_engines_and_goes_with_it(points):

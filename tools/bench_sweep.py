@@ -201,6 +201,46 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1, cluster: bool = 
             "load": os.getloadavg()[0]}
 
 
+def _cpu() -> float:
+    """CPU seconds of this process and its reaped children (the engines' workers once closed)."""
+    import resource
+    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
+                                                 resource.getrusage(resource.RUSAGE_CHILDREN)))
+
+
+def bench_startup(repeats: int = 3, cluster: bool = False) -> dict:
+    """What starting the engine costs before its points (``sweep/cli.ENGINE_STARTUP_S``): the wall and CPU time
+    of a whole ``Engine(workers=2)`` (start, two points of 0.1 s, close) less the same two points in this
+    process, warm. The points are tiny, so what is left is the start-up: worker processes, their imports, the
+    bundle written and its FMUs extracted in each worker, the close."""
+    import tempfile
+    from mrcosim.sweep.engine import Engine
+    from mrcosim.sweep.study import bundle_for, make_tasks
+    tmp = Path(tempfile.mkdtemp(prefix="bench_startup_"))
+    sweep = make_sweep(tmp, 2, 0.1, warm=0)
+    bundle, system_file = bundle_for(sweep.scenario)
+    tasks = [t for _, t in make_tasks(sweep, bundle, system_file, False)]
+    with Engine(workers=1) as engine:
+        timed_map(engine, tasks, bundle)   # warm: imports, bundle folder
+        c = _cpu()
+        serial_s, _ = timed_map(engine, tasks, bundle)
+        serial_cpu = _cpu() - c
+    out = {"serial_s": serial_s, "serial_cpu_s": serial_cpu, "load_before": os.getloadavg()[0]}
+    for kind in ("pool", "dask") if cluster else ("pool",):
+        walls, cpus = [], []
+        for _ in range(repeats):
+            c = _cpu()
+            t = time.perf_counter()
+            with Engine(workers=2, cluster=kind) as engine:
+                _, results = timed_map(engine, tasks, bundle)
+            walls.append(time.perf_counter() - t - serial_s)
+            cpus.append(_cpu() - c - serial_cpu)
+            assert [r["status"] for r in results] == ["ok", "ok"], results
+        out[kind] = {"startup_s": walls, "startup_cpu_s": cpus}
+    out["load_after"] = os.getloadavg()[0]
+    return out
+
+
 def bench_tune() -> dict:
     """The same search with the product's engine (2 workers) and with the pure-Python loop (tools/pure_loop.py)."""
     import math
@@ -259,7 +299,21 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3, help="back-to-back pairs for --yardstick")
     ap.add_argument("--cluster", action="store_true",
                     help="also the Dask LocalCluster (Engine(cluster='dask'), the engine before the local pool)")
+    ap.add_argument("--startup", action="store_true",
+                    help="only the engine's start-up on 2 workers (sweep/cli.ENGINE_STARTUP_S)")
     args = ap.parse_args(argv)
+    if args.startup:
+        s_ = bench_startup(args.repeats, args.cluster)
+        print(f"engine start-up on 2 workers, beyond two warm in-process points of 0.1 s ({s_['serial_s']:.2f} s; "
+              f"load average {s_['load_before']:.1f} before, {s_['load_after']:.1f} after, {os.cpu_count()} cores):")
+        for kind in ("pool", "dask"):
+            if kind in s_:
+                print(f"  {'local pool' if kind == 'pool' else 'Dask LocalCluster'}: wall "
+                      f"{', '.join(f'{v:.2f}' for v in s_[kind]['startup_s'])} s; CPU "
+                      f"{', '.join(f'{v:.2f}' for v in s_[kind]['startup_cpu_s'])} s")
+        if args.json:
+            args.json.write_text(json.dumps({"startup": s_}, indent=1) + "\n")
+        return 0
     if args.yardstick:
         y = bench_yardstick(args.points, args.stop_time, args.repeats, args.cluster)
         print(f"{y['points']} points of {y['stop_time']:g} s (load average {y['load']:.1f} on {os.cpu_count()} cores), "

@@ -19,15 +19,19 @@ def _positive_int(text: str) -> int:
 
 
 # When `mrcosim run` without --jobs starts workers (issue 17): a run costs about STEP_COST_S per macro step
-# in process, the engine about ENGINE_STARTUP_S before its first step (paper-table4's 15.2 s on two workers
-# against 10.4 s with --jobs 1, measured with the Python master). Workers are started only when the
+# in process, the engine about ENGINE_STARTUP_S before its first step. Workers are started only when the
 # estimated in-process time pays that start-up PAYS_OFF times over. STEP_COST_S is the compiled engine's
 # (the default) whole run() per macro step, set-up, range checks and KPIs included, writing not (the parent
 # writes either way): tools/bench.py's "run(), compiled engine" row, in CPU seconds as tools/bench_run.py
 # gives it, paper-table4 seed 2, 10 s at 1 ms: 7.8-9.0 us per step for the three cases (main's run() 13.7-15.9
 # in the same measurements; docs/convergence.md, section 8). It was 70 us with the Python master and writing.
+# ENGINE_STARTUP_S is the local pool's start on 2 workers in CPU seconds, like STEP_COST_S (two spawned
+# interpreters importing mrcosim.master.run, the bundle sent and its FMUs extracted in each, the close):
+# `tools/bench_sweep.py --startup --repeats 3` gave 1.34-1.58 s (load 14-17 on 2 cores, where its wall time,
+# 4.5-5.7 s, was the load's); the Dask LocalCluster it replaced took 4.1-5.3 s of CPU in the same run, which
+# was the 4.0 s here before (docs/sweeps.md, "Against the yardstick").
 STEP_COST_S = 9e-6
-ENGINE_STARTUP_S = 4.0
+ENGINE_STARTUP_S = 1.5
 PAYS_OFF = 4
 
 
@@ -39,7 +43,8 @@ def add_cluster_arguments(p) -> None:
     p.add_argument("--tls-cert", metavar="PEM", help="this client's certificate, signed by that CA")
     p.add_argument("--tls-key", metavar="PEM", help="this client's private key")
     p.add_argument("--dashboard", action="store_true",
-                   help="the local cluster's Dask dashboard on 127.0.0.1:8787 (default: none)")
+                   help="run the local workers as a Dask LocalCluster, with its dashboard on 127.0.0.1:8787 "
+                        "(default: the engine's own worker processes, no dashboard, 3-4 s of CPU quicker to start)")
 
 
 def add_jobs_argument(p) -> None:
@@ -164,7 +169,7 @@ def register(sub) -> None:
     run = sub.choices["run"]
     add_jobs_argument(run)
     run.set_defaults(run_on_engine=run_on_engine, runs_in_process=runs_in_process)
-    p = sub.add_parser("sweep", help="run a sweep (grid, quasi-random sample, road seeds) on Dask")
+    p = sub.add_parser("sweep", help="run a sweep (grid, quasi-random sample, road seeds) on local workers or a Dask cluster")
     p.add_argument("sweep", help="sweep TOML file (docs/sweeps.md)")
     p.add_argument("--out", help="output folder (default out/sweeps/<sweep file name>)")
     p.add_argument("--workers", type=_positive_int, metavar="N",

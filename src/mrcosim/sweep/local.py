@@ -79,7 +79,10 @@ def _worker(conn, scratch: str) -> None:
                 data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
             except Exception as exc:   # noqa: BLE001 - the point's failure, reported in one line
                 data = pickle.dumps(("raised", ident, f"{type(exc).__name__}: " + " ".join(str(exc).split())))
-            conn.send_bytes(data)
+            try:
+                conn.send_bytes(data)
+            except OSError:   # the parent went while the point ran (kill -9): nobody to answer
+                return
     finally:
         release_worker_folders()
 
@@ -133,6 +136,7 @@ class LocalPool:
         import multiprocessing
         self.context = multiprocessing.get_context("spawn")
         self.scratch = scratch
+        self.size = workers
         self.workers = [_Worker(self.context, scratch) for _ in range(workers)]
 
     def pids(self) -> list[int]:
@@ -154,6 +158,8 @@ class LocalPool:
         "result" (value: what the function returned, plain data, still to be checked), "raised" (the function
         raised), "rejected" (the reply was not plain data) or "lost" (workers died); value: one line."""
         from multiprocessing.connection import wait
+        while len(self.workers) < self.size:   # those an interrupted run stopped
+            self.workers.append(_Worker(self.context, self.scratch))
         pending = deque(range(len(tasks)))
         deaths = [0] * len(tasks)
         try:
