@@ -201,11 +201,13 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1, cluster: bool = 
             "load": os.getloadavg()[0]}
 
 
-def _cpu() -> float:
-    """CPU seconds of this process and its reaped children (the engines' workers once closed)."""
+def _cpu(who: str = "both") -> float:
+    """CPU seconds of this process ("self"), of its reaped children ("children": the engines' workers once
+    closed) or both."""
     import resource
-    return sum(r.ru_utime + r.ru_stime for r in (resource.getrusage(resource.RUSAGE_SELF),
-                                                 resource.getrusage(resource.RUSAGE_CHILDREN)))
+    kinds = {"self": (resource.RUSAGE_SELF,), "children": (resource.RUSAGE_CHILDREN,),
+             "both": (resource.RUSAGE_SELF, resource.RUSAGE_CHILDREN)}[who]
+    return sum(r.ru_utime + r.ru_stime for r in map(resource.getrusage, kinds))
 
 
 def bench_startup(repeats: int = 3, cluster: bool = False) -> dict:
@@ -227,16 +229,17 @@ def bench_startup(repeats: int = 3, cluster: bool = False) -> dict:
         serial_cpu = _cpu() - c
     out = {"serial_s": serial_s, "serial_cpu_s": serial_cpu, "load_before": os.getloadavg()[0]}
     for kind in ("pool", "dask") if cluster else ("pool",):
-        walls, cpus = [], []
+        walls, cpus, workers_cpu = [], [], []
         for _ in range(repeats):
-            c = _cpu()
+            c, w = _cpu(), _cpu("children")
             t = time.perf_counter()
             with Engine(workers=2, cluster=kind) as engine:
                 _, results = timed_map(engine, tasks, bundle)
             walls.append(time.perf_counter() - t - serial_s)
             cpus.append(_cpu() - c - serial_cpu)
+            workers_cpu.append(_cpu("children") - w)   # the two points included (serial_cpu of them)
             assert [r["status"] for r in results] == ["ok", "ok"], results
-        out[kind] = {"startup_s": walls, "startup_cpu_s": cpus}
+        out[kind] = {"startup_s": walls, "startup_cpu_s": cpus, "workers_cpu_s": workers_cpu}
     out["load_after"] = os.getloadavg()[0]
     return out
 
@@ -310,7 +313,8 @@ def main(argv=None) -> int:
             if kind in s_:
                 print(f"  {'local pool' if kind == 'pool' else 'Dask LocalCluster'}: wall "
                       f"{', '.join(f'{v:.2f}' for v in s_[kind]['startup_s'])} s; CPU "
-                      f"{', '.join(f'{v:.2f}' for v in s_[kind]['startup_cpu_s'])} s")
+                      f"{', '.join(f'{v:.2f}' for v in s_[kind]['startup_cpu_s'])} s, of which the worker processes "
+                      f"{', '.join(f'{v:.2f}' for v in s_[kind]['workers_cpu_s'])} s (with the two points)")
         if args.json:
             args.json.write_text(json.dumps({"startup": s_}, indent=1) + "\n")
         return 0
