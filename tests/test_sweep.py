@@ -446,13 +446,16 @@ def test_shipped_sweep_and_tune_files_load(path, fmu_dir):
         assert len(sweep.points()) >= 2
 
 
-def test_sigint_on_local_workers_stops_cleanly_keeps_points_and_exits_130(tmp_path, fmu_dir):
-    """A real SIGINT to `mrcosim sweep --workers 2` (the local pool): no worker left, points kept, 130."""
+@pytest.mark.parametrize("engine_args", [[], ["--dashboard"]], ids=["local-pool", "dask-local-cluster"])
+def test_sigint_on_local_workers_stops_cleanly_keeps_points_and_exits_130(tmp_path, fmu_dir, engine_args):
+    """A real SIGINT to `mrcosim sweep --workers 2`, on the local pool (the default) and on the LocalCluster
+    (--dashboard): no worker left, points kept, 130."""
     from process_harness import interrupt_when, no_process_left
     path = sweep_file(tmp_path, cases=["passive", "fuzzy"], seeds=[2, 3, 4], fixed={"experiment.stop_time": 1.0},
                       grid={MS: [350.0, 400.0, 450.0]})
     out = tmp_path / "out"
-    proc, children, err = interrupt_when(["sweep", path, "--out", out, "--workers", "2", "--fmu-dir", fmu_dir],
+    proc, children, err = interrupt_when(["sweep", path, "--out", out, "--workers", "2", "--fmu-dir", fmu_dir,
+                                          *engine_args],
                                          lambda c: len(list((out / "points").glob("*.json"))) >= 2)
     assert children, "no worker processes"
     assert proc.returncode == 130, err[-2000:]
