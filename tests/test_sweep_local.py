@@ -248,6 +248,26 @@ def test_interrupt_stops_the_workers_and_leaves_nothing(points, monkeypatch):
     assert not any(psutil_alive(pid) for pid in pids)
 
 
+def test_a_worker_that_cannot_import_what_a_point_needs_stops_the_run_in_one_line(points, tmp_path):
+    tasks, bundle = points
+    pool = local.LocalPool(2, str(tmp_path), imports=("mrcosim.no_such_module",))
+    try:
+        with pytest.raises(local.StartError) as info:
+            pool.run(run_point, tasks, bundle, lambda *a: pytest.fail("no point can have run"))
+    finally:
+        pool.close()
+    assert str(info.value) == ("a worker process of the engine cannot start: ModuleNotFoundError: "
+                               "No module named 'mrcosim.no_such_module'")
+
+
+def test_the_engine_turns_a_worker_that_cannot_start_into_one_engine_error(points, monkeypatch):
+    tasks, bundle = points
+    monkeypatch.setattr(local, "POINT_IMPORTS", ("mrcosim.no_such_module",))
+    with Engine(workers=2) as engine:
+        with pytest.raises(engine_module.EngineError, match="cannot start: ModuleNotFoundError"):
+            engine.map(tasks, bundle, lambda t, r: pytest.fail("no point can have run"))
+
+
 @pytest.mark.parametrize("cluster, kind", [(False, "pool"), ("pool", "pool"), (True, "dask"), ("dask", "dask")])
 def test_engine_kind_follows_its_arguments(cluster, kind):
     engine = Engine(workers=2, cluster=cluster)

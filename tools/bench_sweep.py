@@ -186,8 +186,8 @@ def bench_yardstick(k: int, stop_time: float, repeats: int = 1, cluster: bool = 
     with Engine(workers=2) as engine:
         timed_map(engine, tasks[:2], bundle)   # warm: bundle folder made, FMU code imported on both
         par_s, par = timed_map(engine, tasks, bundle)
-    old_kpis = [{name: r[name] for name in yard[0]} for r in
-                sorted((r for r in old.rows if r["key"] in by_key), key=lambda r: by_key[r["key"]])] if cluster else None
+    old_rows = sorted((r for r in old.rows if r["key"] in by_key), key=lambda r: by_key[r["key"]]) if cluster else []
+    old_kpis = [{name: r[name] for name in yard[0]} for r in old_rows] if cluster else None
     return {"points": k, "stop_time": stop_time, "pool_s": pools, "sweep_s": sweeps,
             "pool_cpu_s": pool_cpu, "sweep_cpu_s": sweep_cpu,
             "ratio_points_per_hour": [p / s for p, s in zip(pools, sweeps)],
@@ -326,7 +326,8 @@ def main(argv=None) -> int:
             print(f"  Pool(2) over run(): {p:.2f} s; sweep on 2 workers: {s_:.2f} s; "
                   f"points per hour sweep / Pool(2): {r:.3f}")
         for c_, r in zip(y["cluster_s"], y["cluster_ratio_points_per_hour"]):
-            print(f"  baseline, the sweep on the Dask LocalCluster of 2: {c_:.2f} s; points per hour / Pool(2): {r:.3f}")
+            print(f"  baseline, the sweep on the Dask LocalCluster of 2: {c_:.2f} s; "
+                  f"points per hour / Pool(2): {r:.3f}")
         print(f"  CPU (this process and its children), Pool(2): {', '.join(f'{c:.1f}' for c in y['pool_cpu_s'])} s; "
               f"sweep: {', '.join(f'{c:.1f}' for c in y['sweep_cpu_s'])} s"
               + (f"; LocalCluster: {', '.join(f'{c:.1f}' for c in y['cluster_cpu_s'])} s" if y["cluster_s"] else ""))
@@ -345,7 +346,8 @@ def main(argv=None) -> int:
           f"(load average {e['load_before']:.1f} on {os.cpu_count()} cores)")
     for name in [k_ for k_ in e if k_.startswith(("pool_", "cluster_"))]:
         w, n = e[name], int(name.rsplit("_", 1)[1])
-        print(f"  {'local pool' if name.startswith('pool') else 'Dask LocalCluster'}, {n} worker(s): {w['time_s']:.2f} s (start-up {w['startup_s']:.1f} s), efficiency "
+        engine_name = "local pool" if name.startswith("pool") else "Dask LocalCluster"
+        print(f"  {engine_name}, {n} worker(s): {w['time_s']:.2f} s (start-up {w['startup_s']:.1f} s), efficiency "
               f"{w['efficiency']:.3f}, KPIs identical to serial: {w['kpis_identical_to_serial']} "
               f"(load {w['load']:.1f}); per point in the worker {w['point_wall_s']:.2f} s wall, {w['point_cpu_s']:.2f} s CPU; "
               f"engine time outside the points {1e3 * w['engine_overhead_per_point_s']:.0f} ms per point; "

@@ -169,7 +169,8 @@ def register(sub) -> None:
     run = sub.choices["run"]
     add_jobs_argument(run)
     run.set_defaults(run_on_engine=run_on_engine, runs_in_process=runs_in_process)
-    p = sub.add_parser("sweep", help="run a sweep (grid, quasi-random sample, road seeds) on local workers or a Dask cluster")
+    p = sub.add_parser("sweep", help="run a sweep (grid, quasi-random sample, road seeds) on local workers or "
+                                     "a Dask cluster")
     p.add_argument("sweep", help="sweep TOML file (docs/sweeps.md)")
     p.add_argument("--out", help="output folder (default out/sweeps/<sweep file name>)")
     p.add_argument("--workers", type=_positive_int, metavar="N",

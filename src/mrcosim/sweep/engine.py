@@ -261,7 +261,11 @@ class Engine:
                 on_result(task, result)
                 if progress is not None:
                     progress.update(1)
-            self._pool.run(run_point, tasks, bundle, outcome)
+            from .local import StartError
+            try:
+                self._pool.run(run_point, tasks, bundle, outcome)
+            except StartError as exc:   # a broken install: no point can run anywhere
+                raise EngineError(str(exc)) from None
             return
         from distributed import as_completed
         client = self.client

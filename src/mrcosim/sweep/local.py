@@ -22,6 +22,9 @@ no answer for a worker that dies (its task's result never comes, or the whole po
 * a worker that dies mid-point (killed, out of memory) is replaced and the point runs again on another,
   ``ALLOWED_FAILURES`` times at most (Dask's ``distributed.scheduler.allowed-failures`` default), then it
   is lost with a one-line reason; the other points go on. A point that raises is failed once, not retried;
+* a worker that cannot import what a point needs (``POINT_IMPORTS``: a broken install) says so in one
+  line and exits; the run stops with ``StartError`` naming the import, instead of every point dying
+  four times;
 * the workers ignore SIGINT (a terminal's Ctrl-C reaches the whole process group): the parent, on
   KeyboardInterrupt, stops them (SIGTERM, then SIGKILL) and removes their temp dir; a worker whose
   parent is gone sees its pipe close and exits;
@@ -30,6 +33,7 @@ no answer for a worker that dies (its task's result never comes, or the whole po
 """
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import pickle
@@ -40,6 +44,12 @@ ALLOWED_FAILURES = 3
 """Deaths of the workers running a point before it is lost: Dask's ``allowed-failures`` default."""
 STOP_GRACE_S = 5.0
 """How long a worker asked to stop (or sent SIGTERM) may take before it is killed."""
+POINT_IMPORTS = ("mrcosim.master.run",)
+"""What a worker imports as it starts: what a point needs, no more."""
+
+
+class StartError(RuntimeError):
+    """A worker could not start (it could not import what a point needs): no point can run; one line."""
 
 
 class _NoGlobals(pickle.Unpickler):
@@ -52,7 +62,7 @@ def _plain(data: bytes):
     return _NoGlobals(io.BytesIO(data)).load()
 
 
-def _worker(conn, scratch: str) -> None:
+def _worker(conn, scratch: str, imports: tuple[str, ...]) -> None:
     """A worker's life: take messages from the parent, run points, send back plain results."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)   # Ctrl-C is the parent's to handle: it stops us
     os.environ["TMPDIR"] = scratch
@@ -60,7 +70,15 @@ def _worker(conn, scratch: str) -> None:
     tempfile.tempdir = scratch
     from .point import release_worker_folders, reuse_worker_folders
     reuse_worker_folders()   # one folder per bundle for all this worker's points (point.worker_folder)
-    import mrcosim.master.run  # noqa: F401 - imported now, while the parent is still sending the bundle
+    import importlib
+    try:
+        for name in imports:   # now, while the parent is still sending the bundle
+            importlib.import_module(name)
+    except Exception as exc:   # noqa: BLE001 - a broken install: said once, in one line, instead of each point
+        with contextlib.suppress(OSError):
+            conn.send_bytes(pickle.dumps(("broken", -1, f"{type(exc).__name__}: " + " ".join(str(exc).split()))))
+        release_worker_folders()
+        return
     bundles = {}
     try:
         while True:
@@ -88,9 +106,10 @@ def _worker(conn, scratch: str) -> None:
 
 
 class _Worker:
-    def __init__(self, context, scratch: str):
+    def __init__(self, context, scratch: str, imports: tuple[str, ...]):
         self.conn, child = context.Pipe(duplex=True)
-        self.process = context.Process(target=_worker, args=(child, scratch), name="mrcosim-worker", daemon=True)
+        self.process = context.Process(target=_worker, args=(child, scratch, imports), name="mrcosim-worker",
+                                       daemon=True)
         self.process.start()
         child.close()   # the parent keeps only its end: the pipe closes when the worker dies
         self.bundles: set[str] = set()
@@ -132,12 +151,12 @@ class _Worker:
 class LocalPool:
     """``workers`` spawned processes running ``function(task, bundle)`` (module docstring)."""
 
-    def __init__(self, workers: int, scratch: str):
+    def __init__(self, workers: int, scratch: str, imports: tuple[str, ...] | None = None):
         import multiprocessing
         self.context = multiprocessing.get_context("spawn")
         self.scratch = scratch
-        self.size = workers
-        self.workers = [_Worker(self.context, scratch) for _ in range(workers)]
+        self.size, self.imports = workers, POINT_IMPORTS if imports is None else tuple(imports)
+        self.workers = [self._new() for _ in range(workers)]
 
     def pids(self) -> list[int]:
         return [w.process.pid for w in self.workers]
@@ -159,7 +178,7 @@ class LocalPool:
         raised), "rejected" (the reply was not plain data) or "lost" (workers died); value: one line."""
         from multiprocessing.connection import wait
         while len(self.workers) < self.size:   # those an interrupted run stopped
-            self.workers.append(_Worker(self.context, self.scratch))
+            self.workers.append(self._new())
         pending = deque(range(len(tasks)))
         deaths = [0] * len(tasks)
         try:
@@ -190,7 +209,10 @@ class LocalPool:
                             reply = None
                     if reply is not None:
                         index, w.task = w.task, None
-                        on_outcome(index, *self._read(reply, index))
+                        kind, value = self._read(reply, index)
+                        if kind == "broken":   # every worker would fail the same way: stop here, one line
+                            raise StartError(f"a worker process of the engine cannot start: {value}")
+                        on_outcome(index, kind, value)
                         continue
                     # the worker is gone (its pipe closed or its process ended): the point it ran goes again
                     reason = w.died()
@@ -216,6 +238,8 @@ class LocalPool:
             reply = _plain(data)
         except Exception as exc:   # noqa: BLE001 - whatever the bytes are, they are not a result
             return "rejected", f"unreadable: {type(exc).__name__}: " + " ".join(str(exc).split())
+        if isinstance(reply, tuple) and len(reply) == 3 and reply[0] == "broken" and isinstance(reply[2], str):
+            return "broken", reply[2]
         if not (isinstance(reply, tuple) and len(reply) == 3 and reply[0] in ("result", "raised")
                 and reply[1] == index and (reply[0] == "result" or isinstance(reply[2], str))):
             return "rejected", "a reply that is not the answer to the point it was given"
@@ -223,4 +247,7 @@ class LocalPool:
 
     def _replace(self, dead: _Worker) -> None:
         dead.stop(0)
-        self.workers[self.workers.index(dead)] = _Worker(self.context, self.scratch)
+        self.workers[self.workers.index(dead)] = self._new()
+
+    def _new(self) -> _Worker:
+        return _Worker(self.context, self.scratch, self.imports)
