@@ -46,6 +46,14 @@ def sweep_file(tmp_path: Path, *, cases=("passive", "fuzzy"), seeds=(2, 3), grid
     return path
 
 
+def sweep_tasks(path: Path, fmu_dir) -> tuple[list, object]:
+    """The resolved points (tasks) of a sweep file, in order, and their bundle."""
+    from mrcosim.sweep.study import bundle_for, make_tasks
+    sweep = load_sweep(path)
+    bundle, system_file = bundle_for(sweep.scenario, fmu_dir)
+    return [t for _, t in make_tasks(sweep, bundle, system_file, False)], bundle
+
+
 def kpi_rows(rows):
     """The rows without wall times (the only column allowed to differ between runs)."""
     return [{k: v for k, v in r.items() if k != "wall_time"} for r in rows]

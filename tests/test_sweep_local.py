@@ -28,19 +28,17 @@ from mrcosim.sweep import local
 from mrcosim.sweep.definition import load_sweep
 from mrcosim.sweep.engine import Engine
 from mrcosim.sweep.point import run_point
-from mrcosim.sweep.study import bundle_for, make_tasks, run_sweep
+from mrcosim.sweep.study import run_sweep
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))   # the workers import this module by name for the functions below
-from test_sweep import MS, kpi_rows, sweep_file  # noqa: E402
+from test_sweep import kpi_rows, sweep_file, sweep_tasks  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def points(fmu_dir, tmp_path_factory):
     """Four resolved points (passive, seeds 2 and 3, two masses) and their bundle."""
-    sweep = load_sweep(sweep_file(tmp_path_factory.mktemp("local"), cases=["passive"], seeds=[2, 3]))
-    bundle, system_file = bundle_for(sweep.scenario, fmu_dir)
-    return [t for _, t in make_tasks(sweep, bundle, system_file, False)], bundle
+    return sweep_tasks(sweep_file(tmp_path_factory.mktemp("local"), cases=["passive"], seeds=[2, 3]), fmu_dir)
 
 
 @pytest.fixture(scope="module")

@@ -18,23 +18,19 @@ from pathlib import Path
 import pytest
 
 from mrcosim.sweep import point as point_module
-from mrcosim.sweep.definition import load_sweep
 from mrcosim.sweep.engine import Engine
 from mrcosim.sweep.point import run_point
-from mrcosim.sweep.study import bundle_for, make_tasks
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
-from test_sweep import MS, sweep_file  # noqa: E402
+from test_sweep import MS, sweep_file, sweep_tasks  # noqa: E402
 
 
 @pytest.fixture(scope="module")
 def points(fmu_dir, tmp_path_factory):
     """Three points of one bundle (two body masses and a mass the Vehicle FMU refuses) and their bundle."""
-    sweep = load_sweep(sweep_file(tmp_path_factory.mktemp("reuse"), cases=["passive"], seeds=[2],
-                                  grid={MS: [400.0, 410.0, -1.0]}))
-    bundle, system_file = bundle_for(sweep.scenario, fmu_dir)
-    return [t for _, t in make_tasks(sweep, bundle, system_file, False)], bundle
+    return sweep_tasks(sweep_file(tmp_path_factory.mktemp("reuse"), cases=["passive"], seeds=[2],
+                                  grid={MS: [400.0, 410.0, -1.0]}), fmu_dir)
 
 
 @pytest.fixture(scope="module")
