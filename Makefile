@@ -26,12 +26,14 @@ run: $(STAMP)
 	$(BIN)/mrcosim catalogue
 	$(BIN)/mrcosim run scenarios/paper-table4.toml --out out/paper-table4 --plots
 
-# On every core (pytest-xdist; --dist loadscope keeps each module's fixtures on one worker). The workers
-# share one build of the FMUs (tests/conftest.py). Tests marked `alone` (timing-dependent) run after, on
-# their own. `pytest -q` still runs the whole suite serially.
+# On every core (pytest-xdist; --dist loadscope keeps each module's fixtures on one worker, and
+# tests/conftest.py hands out the costliest modules first). Tests marked `alone` (timing-dependent) run
+# after, on their own. Both passes share one build of the FMUs (MRCOSIM_TEST_SHARED: a private folder,
+# removed at the end). `pytest -q` still runs the whole suite serially.
 test: $(STAMP)
-	$(BIN)/python -m pytest -q -n auto --dist loadscope -m "not slow and not alone"
-	$(BIN)/python -m pytest -q -m "alone and not slow"
+	shared=$$(mktemp -d) && trap 'rm -rf "$$shared"' EXIT && \
+	MRCOSIM_TEST_SHARED="$$shared" $(BIN)/python -m pytest -q -n auto --dist loadscope -m "not slow and not alone" && \
+	MRCOSIM_TEST_SHARED="$$shared" $(BIN)/python -m pytest -q -m "alone and not slow"
 
 test-slow: $(STAMP)
 	$(BIN)/python -m pytest -q -m slow

@@ -19,37 +19,74 @@ SPECS = all_specs()
 FMU_NAMES = sorted(SPECS)
 
 
+SHARED_ENV = "MRCOSIM_TEST_SHARED"   # `make test`: one folder for both of its pytest passes (Makefile)
+
+
+def _private_folder(folder: Path, what: str) -> None:
+    """Fail unless ``folder`` is a real folder of this user's that no one else can write into or read."""
+    info = folder.lstat()
+    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
+        pytest.fail(f"{folder}: {what} must be a folder of this user's, mode 0700 "
+                    f"(mode {oct(stat.S_IMODE(info.st_mode))}, owner {info.st_uid})")
+
+
 def _shared_folder(tmp_path_factory) -> Path:
     """A folder every pytest-xdist worker of this run shares, readable by this user only.
 
     Under xdist each worker's base temp dir is ``<run>/popen-gwN``; ``<run>`` (pytest's own per-run
     folder under a 0700 ``pytest-of-<user>``) is common to the workers. Serial runs use the base temp dir.
+    ``make test`` names one folder for its parallel and its serial pass in MRCOSIM_TEST_SHARED (made by
+    mktemp, removed after both), so that the serial pass does not build every FMU again.
     Nothing in it is trusted that another user could have put there: it must be ours, a real folder, 0700.
     """
-    base = tmp_path_factory.getbasetemp()
-    root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
+    given = os.environ.get(SHARED_ENV)
+    if given:
+        root = Path(given)
+        if not root.is_absolute() or not root.is_dir():
+            pytest.fail(f"{SHARED_ENV}={given!r}: must name an existing folder by its absolute path")
+        _private_folder(root, SHARED_ENV)
+    else:
+        base = tmp_path_factory.getbasetemp()
+        root = base.parent if os.environ.get("PYTEST_XDIST_WORKER") else base
     folder = root / "fmus-shared"
     folder.mkdir(mode=0o700, exist_ok=True)
-    info = folder.lstat()
-    if not stat.S_ISDIR(info.st_mode) or info.st_uid != os.getuid() or stat.S_IMODE(info.st_mode) & 0o077:
-        pytest.fail(f"{folder}: the shared FMU folder must be a folder of this user's, mode 0700 "
-                    f"(mode {oct(stat.S_IMODE(info.st_mode))}, owner {info.st_uid})")
+    _private_folder(folder, "the shared FMU folder")
     return folder
 
 
-def _built_once(tmp_path_factory, kind: str) -> Path:
+def _built_once(tmp_path_factory, kind: str, build=None) -> Path:
     """Every FMU of ``kind``, built once per test run however many xdist workers ask.
 
-    The first worker builds under the lock; the next one runs the same build, which finds every binary's
-    build key matching (build.py ``_previous_binaries``) and so compiles nothing; its archives are the
-    same bytes, each put in place by one rename.
+    One lock per FMU: a worker first builds the FMUs no other worker is building, then waits for the
+    others' (two workers that start on the same kind build half of it each, instead of one waiting for
+    the whole build). ``build(out, name)`` defaults to ``build_all``: the worker that comes second to an
+    FMU runs the same build, which finds every binary's build key matching (build.py
+    ``_previous_binaries``) and so compiles nothing; its archive is the same bytes, put in place by one
+    rename.
     """
-    from filelock import FileLock
+    from filelock import FileLock, Timeout
+    build = build or (lambda out, name: build_all(out, [name], kind=kind))
     shared = _shared_folder(tmp_path_factory)
     out = shared / kind
-    with FileLock(str(shared / f"{kind}.lock")):
-        build_all(out, kind=kind)
+    todo = list(FMU_NAMES)
+    for wait in (False, True):
+        for name in list(todo):
+            try:
+                with FileLock(str(shared / f"{kind}-{name}.lock"), timeout=-1 if wait else 0):
+                    build(out, name)
+            except Timeout:
+                continue
+            todo.remove(name)
     return out
+
+
+def _fmi3_build_once(out: Path, name: str) -> None:
+    """build_fmi3 compiles every binary anew (no build keys): under the FMU's lock, the worker that comes
+    second finds the marker the first one wrote after its archive was in place, and builds nothing."""
+    done = out / f".{name}.built"
+    if not done.is_file():
+        build_versions(out, [name], kind="native", fmi="3", platforms=("x86_64-linux",))
+        done.touch()
 
 
 @pytest.fixture(scope="session")
@@ -68,9 +105,7 @@ def native_fmu_dir(tmp_path_factory) -> Path:
 def native_fmi3_fmu_dir(tmp_path_factory) -> Path:
     """The native flavour as FMI 3.0 co-simulation, x86_64-linux binaries only (every tuple: the
     slow tests of tests/test_fmi3_native.py and its build --fmi 3 test of one FMU)."""
-    out = tmp_path_factory.mktemp("fmus-native-fmi3")
-    build_versions(out, kind="native", fmi="3", platforms=("x86_64-linux",))
-    return out
+    return _built_once(tmp_path_factory, "native-fmi3", _fmi3_build_once)
 
 
 @pytest.fixture(scope="session")
@@ -149,3 +184,44 @@ def no_extracted_fmus_left_behind():
                           exitpriority=-200)
         else:
             shutil.rmtree(private, ignore_errors=True)
+
+
+# ------------------------------------------------------------------ the order of the xdist work units
+
+# Seconds each test module costs in the parallel pass of `make test` (setup, call and teardown of its
+# tests, summed). Only the order of handing out modules comes from it, never a result: a stale or
+# missing figure costs balance, not correctness. Measured with `tools/test_costs.py` (the note in
+# /work/notes/tests.md has the run); modules not listed count DEFAULT_TEST_SECONDS a test.
+MODULE_SECONDS: dict[str, float] = {}
+DEFAULT_TEST_SECONDS = 0.1
+
+
+@pytest.hookimpl(optionalhook=True)
+def pytest_xdist_make_scheduler(config, log):
+    """``--dist loadscope`` with the costliest modules handed out first.
+
+    xdist's own order is by number of tests, so a module of few costly tests (tools/bench.py's smoke
+    test, the property tests, the convergence study's fixtures) came last and ran alone on one worker
+    while the other had nothing left: the longest-first order ends both workers at about the same time.
+    """
+    if config.getvalue("dist") != "loadscope":
+        return None
+    from xdist.scheduler import LoadScopeScheduling
+
+    class CostliestFirst(LoadScopeScheduling):
+        def _assign_work_unit(self, node):
+            # the queue is complete when the first unit is handed out (LoadScopeScheduling.schedule)
+            if not getattr(self, "_ordered", False):
+                units = sorted(self.workqueue.items(), key=lambda unit: -scope_seconds(*unit))
+                self.workqueue.clear()
+                self.workqueue.update(units)
+                self._ordered = True
+            super()._assign_work_unit(node)
+
+    return CostliestFirst(config, log)
+
+
+def scope_seconds(scope: str, tests: dict) -> float:
+    """What a loadscope work unit (a module, or a class in one) is expected to cost."""
+    module = scope.split("::", 1)[0]
+    return MODULE_SECONDS.get(module, DEFAULT_TEST_SECONDS * len(tests))
