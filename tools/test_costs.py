@@ -7,6 +7,12 @@ ran it, a figure less sensitive to the machine's load than the wall time of the 
     python tools/test_costs.py run.xml                      # every module, costliest first
     python tools/test_costs.py run.xml --table              # as tests/conftest.py's MODULE_SECONDS
     python tools/test_costs.py before.xml after.xml [-m tests/test_x.py ...]   # the two side by side
+    python tools/test_costs.py run.xml --workers 2          # the parallel pass's length, per module order
+
+``--workers N`` replays the modules' figures through list scheduling (each module to the worker that is
+free first, as ``--dist loadscope`` hands them out): the pass's length in xdist's own order (most tests
+first) and in tests/conftest.py's (costliest first). The figures' load is the run's; the two orders are
+compared on the same figures.
 """
 from __future__ import annotations
 
@@ -37,16 +43,36 @@ def module_seconds(path: Path) -> dict[str, tuple[float, int]]:
     return {m: (seconds[m], count[m]) for m in seconds}
 
 
+def makespan(costs: list[float], workers: int) -> float:
+    """Length of the pass when each cost goes, in order, to the worker that is free first."""
+    free = [0.0] * workers
+    for cost in costs:
+        free[free.index(min(free))] += cost
+    return max(free)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("xml", nargs="+", type=Path, help="one JUnit XML, or two (before, after)")
     parser.add_argument("--table", action="store_true", help="print a MODULE_SECONDS dict (one XML)")
+    parser.add_argument("--workers", type=int, help="replay the modules on this many workers (one XML)")
     parser.add_argument("-m", "--module", action="append", default=[], help="only these modules")
     args = parser.parse_args(argv)
     if len(args.xml) > 2:
         parser.error("give one JUnit XML, or two (before, after)")
     runs = [module_seconds(p) for p in args.xml]
     names = args.module or sorted(set().union(*runs), key=lambda m: -runs[0].get(m, (0.0, 0))[0])
+    if args.workers:
+        if len(runs) != 1 or args.workers < 1:
+            parser.error("--workers needs one JUnit XML and a count of at least 1")
+        run = runs[0]
+        by_count = [run[m][0] for m in sorted(run, key=lambda m: -run[m][1])]
+        by_cost = sorted((s for s, _ in run.values()), reverse=True)
+        total = sum(by_cost)
+        print(f"sum of module seconds {total:.1f} s on {args.workers} worker(s): at best {total / args.workers:.1f} s")
+        print(f"most tests first (xdist's order): {makespan(by_count, args.workers):.1f} s")
+        print(f"costliest first (tests/conftest.py): {makespan(by_cost, args.workers):.1f} s")
+        return 0
     if args.table:
         print("MODULE_SECONDS: dict[str, float] = {")
         for m in names:
