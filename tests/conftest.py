@@ -189,11 +189,31 @@ def no_extracted_fmus_left_behind():
 # ------------------------------------------------------------------ the order of the xdist work units
 
 # Seconds each test module costs in the parallel pass of `make test` (setup, call and teardown of its
-# tests, summed). Only the order of handing out modules comes from it, never a result: a stale or
-# missing figure costs balance, not correctness. Measured with `tools/test_costs.py` (the note in
-# /work/notes/tests.md has the run); modules not listed count DEFAULT_TEST_SECONDS a test.
-MODULE_SECONDS: dict[str, float] = {}
-DEFAULT_TEST_SECONDS = 0.1
+# tests, summed), the modules of 20 s or more; the others count DEFAULT_TEST_SECONDS a test, their mean
+# in the same run. Only the order of handing out modules comes from these, never a result: a stale or
+# missing figure costs balance, not correctness (tests/test_suite_order.py fails on a module that is
+# gone). From one parallel pass of 05ac354 at a load average of 12-19 (59 min; only the ratios count):
+# `pytest -n 2 --dist loadscope -m "not slow and not alone" --junitxml=run.xml`, then
+# `python tools/test_costs.py run.xml --table`.
+MODULE_SECONDS: dict[str, float] = {
+    "tests/test_sweep.py": 689, "tests/test_native_fmus.py": 614, "tests/test_native_sanitize.py": 545,
+    "tests/test_convergence.py": 478, "tests/test_reference.py": 419, "tests/test_paper_reproduction.py": 266,
+    "tests/test_fmi3_me.py": 262, "tests/test_output_safety.py": 214, "tests/test_fmi3_native.py": 213,
+    "tests/test_build_cli.py": 194, "tests/test_identify.py": 167, "tests/test_me_hosts.py": 158,
+    "tests/test_golden.py": 156, "tests/test_property.py": 148, "tests/test_passive_linear_spectral.py": 139,
+    "tests/test_bench.py": 136, "tests/test_compliance.py": 134, "tests/test_validate_any.py": 133,
+    "tests/test_cengine.py": 132, "tests/test_source_fmu.py": 120, "tests/test_physics_control.py": 114,
+    "tests/test_master.py": 111, "tests/test_engines.py": 106, "tests/test_native_me.py": 89,
+    "tests/test_tune.py": 88, "tests/test_exchange.py": 87, "tests/test_hosts.py": 79,
+    "tests/test_fmus.py": 76, "tests/test_sweep_output.py": 65, "tests/test_rig.py": 61,
+    "tests/test_road_clock.py": 61, "tests/test_resources.py": 51, "tests/test_scenarios.py": 51,
+    "tests/test_leftovers.py": 39, "tests/test_ssd_bindings.py": 38, "tests/test_native_binaries.py": 35,
+    "tests/test_physics_damper.py": 35, "tests/test_sweep_trust.py": 34, "tests/test_physics_road.py": 32,
+    "tests/test_me_loop.py": 30, "tests/test_native_parity.py": 30, "tests/test_plot.py": 28,
+    "tests/test_master_plan.py": 26, "tests/test_sweep_reuse.py": 23, "tests/test_layers.py": 23,
+    "tests/test_native_physics_damper.py": 22, "tests/test_plausibility.py": 22,
+}
+DEFAULT_TEST_SECONDS = 0.19
 
 
 @pytest.hookimpl(optionalhook=True)

@@ -80,7 +80,7 @@ def test_the_tool_prints_both_orders_and_refuses_a_bad_file(tmp_path):
                           capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert "most tests first (xdist's order): 60.0 s" in done.stdout
-    assert "costliest first (tests/conftest.py): 40.0 s" in done.stdout
+    assert "costliest first by these figures: 40.0 s" in done.stdout
     (tmp_path / "bad.xml").write_text("<testsuites", encoding="utf-8")
     bad = subprocess.run([sys.executable, str(ROOT / "tools" / "test_costs.py"), str(tmp_path / "bad.xml")],
                          capture_output=True, text=True, timeout=60)

@@ -11,8 +11,9 @@ ran it, a figure less sensitive to the machine's load than the wall time of the 
 
 ``--workers N`` replays the modules' figures through list scheduling (each module to the worker that is
 free first, as ``--dist loadscope`` hands them out): the pass's length in xdist's own order (most tests
-first) and in tests/conftest.py's (costliest first). The figures' load is the run's; the two orders are
-compared on the same figures.
+first) and costliest first, ordered by the run's own figures and by tests/conftest.py's MODULE_SECONDS.
+The figures' load is the run's; the orders are compared on the same figures. Not replayed: the wait for
+the FMU builds at the start, and xdist handing a worker its next module a little early.
 """
 from __future__ import annotations
 
@@ -43,6 +44,13 @@ def module_seconds(path: Path) -> dict[str, tuple[float, int]]:
     return {m: (seconds[m], count[m]) for m in seconds}
 
 
+def conftest_order():
+    """(module, number of tests) -> the cost tests/conftest.py orders that module by."""
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+    import conftest
+    return lambda module, n: conftest.scope_seconds(module, dict.fromkeys(range(n)))
+
+
 def makespan(costs: list[float], workers: int) -> float:
     """Length of the pass when each cost goes, in order, to the worker that is free first."""
     free = [0.0] * workers
@@ -68,10 +76,13 @@ def main(argv: list[str] | None = None) -> int:
         run = runs[0]
         by_count = [run[m][0] for m in sorted(run, key=lambda m: -run[m][1])]
         by_cost = sorted((s for s, _ in run.values()), reverse=True)
+        order = conftest_order()
+        by_table = [run[m][0] for m in sorted(run, key=lambda m: -order(m, run[m][1]))]
         total = sum(by_cost)
         print(f"sum of module seconds {total:.1f} s on {args.workers} worker(s): at best {total / args.workers:.1f} s")
         print(f"most tests first (xdist's order): {makespan(by_count, args.workers):.1f} s")
-        print(f"costliest first (tests/conftest.py): {makespan(by_cost, args.workers):.1f} s")
+        print(f"costliest first by these figures: {makespan(by_cost, args.workers):.1f} s")
+        print(f"costliest first by tests/conftest.py's MODULE_SECONDS: {makespan(by_table, args.workers):.1f} s")
         return 0
     if args.table:
         print("MODULE_SECONDS: dict[str, float] = {")
