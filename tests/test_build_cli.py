@@ -1,6 +1,7 @@
 """``mrcosim build``: either flavour under the same file name, native when none is named."""
 from __future__ import annotations
 
+import shutil
 import zipfile
 
 import pytest
@@ -10,9 +11,18 @@ from mrcosim.cli import main
 
 
 @pytest.mark.parametrize("kind", [None, "native", "python"], ids=["default", "native", "python"])
-def test_build_writes_the_same_file_name_for_either_flavour_and_native_by_default(tmp_path, capsys, kind):
+def test_build_writes_the_same_file_name_for_either_flavour_and_native_by_default(tmp_path, capsys, native_fmu_dir,
+                                                                                 compiles, kind):
     out = tmp_path / "fmus"
+    # The session's native Actuator in place first: its binaries' build keys match, so the build reuses them
+    # instead of cross-compiling three platforms again (the compiling itself: the fixture and the tests below).
+    # The build must still write its own archive (a new file by its rename) of the kind asked for.
+    out.mkdir()
+    shutil.copyfile(native_fmu_dir / "Actuator.fmu", out / "Actuator.fmu")
+    seeded = (out / "Actuator.fmu").stat().st_ino
     assert main(["build", "Actuator", "--out", str(out)] + ([] if kind is None else ["--kind", kind])) == 0
+    assert (out / "Actuator.fmu").stat().st_ino != seeded, "the build left the archive that was there"
+    assert compiles == (["guard"] if kind == "python" else [])
     assert capsys.readouterr().out.strip() == f"{out / 'Actuator.fmu'}: fmpy validate ok"
     assert sorted(p.name for p in out.iterdir()) == ["Actuator.fmu"]
     md = read_model_description(str(out / "Actuator.fmu"))
