@@ -388,10 +388,9 @@ def test_controller_at_base_rate_changes_every_step(fuzzy_rates):
 def test_controller_with_step_multiple_2_holds_its_output_over_two_steps(fuzzy_rates):
     """A controller stepped every 2 macro steps communicates at t_0, t_2, ...: its output holds between.
 
-    Its current has no feedthrough (one sample of delay): the value its doStep from t_0 to t_2 computes is
-    read, like any FMU's output after its step, from the next macro step t_1 on, and holds to t_2 (so the
-    delay is one macro step, not one controller period: the reference's multi-rate convention differs by
-    that). Before its first step: the law at rest."""
+    The recorder reads the FMU as it is: after its doStep at t_0 the Controller outputs its value of t_2
+    (the current computed from the inputs of t_0), so from t_1 on the recorded current comes in equal
+    pairs (t_1, t_2), (t_3, t_4), ... Before its first step: the law at rest."""
     _, multi = fuzzy_rates
     c = multi["Controller.current"][1:]
     pairs = c[: c.size - c.size % 2].reshape(-1, 2)
@@ -399,9 +398,17 @@ def test_controller_with_step_multiple_2_holds_its_output_over_two_steps(fuzzy_r
     assert np.count_nonzero(np.diff(pairs[:, 0])) > 0.9 * (len(pairs) - 1)   # and it does update
 
 
-def test_damper_input_is_the_controller_output(fuzzy_rates):
-    for columns in fuzzy_rates:
-        np.testing.assert_array_equal(columns["Damper.current"], columns["Controller.current"])
+def test_damper_input_is_the_controller_output_at_the_controllers_last_communication_point(fuzzy_rates):
+    """Base rate: the Damper's current is the Controller's at every step. Step multiple 2: at t_k it is the
+    Controller's output of t_(k - k mod 2), held (module docstring of master/cosim.py, "Multi-rate"), so the
+    current computed over [t_0, t_2] reaches the Damper at t_2: one controller period of delay, as in
+    ``mrcosim.reference``; never the value of t_k+1 at t_k."""
+    base, multi = fuzzy_rates
+    np.testing.assert_array_equal(base["Damper.current"], base["Controller.current"])
+    k = np.arange(multi["Damper.current"].size)
+    np.testing.assert_array_equal(multi["Damper.current"], multi["Controller.current"][k - k % 2])
+    odd = k[1::2]
+    assert np.count_nonzero(multi["Damper.current"][odd] != multi["Controller.current"][odd]) > 0.9 * odd.size
 
 
 def test_multi_rate_run_differs_from_the_base_rate_run(fuzzy_rates):

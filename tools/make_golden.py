@@ -18,7 +18,10 @@ What is pinned, per scenario in scenarios/ (``golden_runs``):
   Road's noise; one is enough to pin the arithmetic);
 - the multi-rate step multiples of ``MULTI_RATE`` (no scenario uses step
   multiples today; these cover the multi-rate paths of every coupling that
-  allows them: all but sequential-transfer, which is single-rate);
+  allows them: all but sequential-transfer, which is single-rate; Controller
+  x3 with Damper x2 is the case where the Damper is due only after the
+  Controller's communication point, so the master reads the Controller into
+  a hold buffer there: master/cosim.py, "Multi-rate");
 - every output of every FMU, recorded at every macro step (the scenario's
   ``record`` list is replaced by all outputs), plus the KPIs of the run;
 - short runs (``STEPS`` macro steps, warm-up 0) so that the whole set takes
@@ -56,7 +59,7 @@ GOLDEN = REPO / "tests" / "golden"
 GOLDEN_COMMIT = "52deea5"
 STEPS = 300          # macro steps per run: 0.3 s at 1 ms, 75 ms at 0.25 ms
 MULTI_RATE = {       # scenario -> extra step-multiple sets (the single-rate run is always there)
-    "paper-table4": ({"Controller": 2}, {"Controller": 4, "Damper": 2}),
+    "paper-table4": ({"Controller": 2}, {"Controller": 4, "Damper": 2}, {"Controller": 3, "Damper": 2}),
     "damper-rig": ({"Damper": 2},),
 }
 SCENARIO_EDITS = {   # scenario -> component -> parameters added so that short runs see the event

@@ -17,8 +17,8 @@ Call order (one run):
    parameters and start values, enter and exit initialization mode.
 3. For each macro step t_k -> t_k + h:
    a. ``propagate()``, for the FMUs due at t_k only (an FMU with a step
-      multiple m communicates every m macro steps: between its
-      communication points its inputs are not set, so its outputs hold):
+      multiple m communicates every m macro steps; see "Multi-rate" below
+      for what the others see of it in between):
       (i) the sources of the loop breaks first take their inputs that come
       from outputs without direct feedthrough (states, already final at
       t_k); (ii) in ``order``, each FMU's inputs are set from the current
@@ -42,8 +42,38 @@ Call order (one run):
       Gauss-Seidel: FMUs step one after the other in ``order`` (FMUs with
       no inputs last); each first takes the newest outputs of the FMUs that
       stepped before it (values at t_k + h, which an FMU then uses as if
-      they held at t_k); a multi-rate FMU keeps the inputs of (a).
+      they held at t_k), from the FMUs of step multiple 1 only; a multi-rate
+      FMU keeps the inputs of (a).
    An FMU steps every ``step_multiple`` macro steps, with step multiple*h.
+
+Multi-rate (jacobi, gauss-seidel). An FMU's outputs after its doStep to t_end
+are its values at t_end (FMI 2.0 section 4.1, eq. 4.1: the step from tc_i
+gives y at tc_i+1; FMI 3.0 the same), and communication with it takes place
+at its communication points only. So between two communication points t_j and
+t_j+m of a slow FMU the others see its outputs of t_j, held (zero-order hold
+of the values at its communication points), never the new values its doStep
+at t_j computed for t_j+m: those reach them at t_j+m. For the quarter car the
+Controller's current computed over [t_j, t_j+m] from the inputs of t_j then
+reaches the Damper at t_j+m, one controller period of delay, which is the
+sampled-data system of ``mrcosim.reference`` with controller_period = m*h
+(tests/test_master_multirate.py, sample by sample and on the KPIs). Before
+issue 14's work on it the master handed the fast FMUs a slow FMU's post-step
+outputs from t_j+1 on: one macro step of delay, not one period.
+In the plan, for a destination due at t_k fed by a source whose last
+communication point is t_j < t_k: if the destination was due at some step of
+[t_j, t_k) its input already holds the source's value of t_j (FMI inputs keep
+their value until set) and nothing is transferred; otherwise the source's
+outputs are read at the end of propagate at t_j into a hold buffer (the value
+array of that getReal, which nothing overwrites before the next period) and
+the destination's input is set from it at t_k. This is also what libcosim's
+fixed-step algorithm does with decimation factors (it transfers a simulator's
+outputs when its step counter reaches its next communication point, which
+``jacobi-transfer`` reproduces); OMSimulator's weakly coupled system steps
+every FMU at the one system step (``SystemWC::doStep``), so it has no
+per-FMU rate to compare. Observers read an FMU as it is: a recorder
+sampling a slow FMU between its communication points reads its outputs of
+the next one (libcosim's observers do the same); ``converge`` records at the
+controller's samples only.
 4. ``terminate()``: terminate and free every instance (also after errors).
 
 Model Exchange FMUs (``interfaces={name: "me"}``; scenario key experiment.interface(s)). Each is a
@@ -1055,7 +1085,8 @@ class CoSimulation:
                 self._me(lambda: self.me_system.start(self.start_time))
                 for member in self.me_system.members:
                     member.system = self.me_system
-            self._bound = [_bind(phase, self) for phase in self.schedule().phases]
+            where: dict[int, tuple] = {}
+            self._bound = [_bind(phase, self, where) for phase in self.schedule().phases]
             self._propagated_at = -1
         except Exception:
             self.terminate()
@@ -1273,10 +1304,11 @@ def _describe(call: Call, cosim: "CoSimulation") -> str:
     return f"doStep {name} (step {dt})"
 
 
-def _link_calls(slave: Slave, only: str | None = None) -> list[Call]:
-    """The calls of the former per-link transfer (getReal of the source, setReal of the destination)."""
+def _link_calls(slave: Slave, only: str | None = None, links: list | None = None) -> list[Call]:
+    """The calls of the former per-link transfer (getReal of the source, setReal of the destination);
+    ``links``: these of the slave's links only (default all)."""
     calls = []
-    for link in slave.links:
+    for link in slave.links if links is None else links:
         if only == "delayed" and not link.delayed:
             continue
         pick = range(len(link.outputs)) if only != "state" else [j for j, s in enumerate(link.state) if s]
@@ -1290,22 +1322,57 @@ def _link_calls(slave: Slave, only: str | None = None) -> list[Call]:
     return calls
 
 
-def _naive(cosim: "CoSimulation", k: int) -> tuple[list, list, list]:
-    """The calls of macro step k as the coupling defines them (module docstring 3a-3c), one per link."""
+def _held(k: int, slave: Slave, link: Link) -> str:
+    """How ``slave`` (due at macro step k) takes ``link`` at k (module docstring, "Multi-rate"): "fresh"
+    when the source communicates at k too; "holds" when the input already holds the source's value of
+    its last communication point j (slave was due at some step of [j, k)); else "buffer": the value read
+    at j into a hold buffer (``_naive``'s ``holds``)."""
+    m = link.source.step_multiple
+    j = k - k % m
+    if j == k:
+        return "fresh"
+    if any(i % slave.step_multiple == 0 for i in range(j, k)):
+        return "holds"
+    return "buffer"
+
+
+def _naive(cosim: "CoSimulation", k: int, holds: dict | None = None) -> tuple[list, list, list]:
+    """The calls of macro step k as the coupling defines them (module docstring 3a-3c), one per link.
+
+    ``holds`` (jacobi, gauss-seidel; shared by the phases of one plan, filled in phase order): the
+    slots that hold a slow source's outputs read at its communication point for a destination that
+    is due only later, before the source's next communication point; keyed (destination, source)."""
     due = lambda s: k % s.step_multiple == 0
     slaves = cosim.slaves
+    holds = {} if holds is None else holds
     propagate, step, after = [], [], []
     if cosim.coupling in ("gauss-seidel", "jacobi"):
         ordered = [slaves[n] for n in cosim.order if due(slaves[n])]
-        breaks = {link.source.name for s in ordered for link in s.links if link.delayed}
+        fresh = {id(s): [link for link in s.links if _held(k, s, link) == "fresh"] for s in ordered}
+        breaks = {link.source.name for s in ordered for link in fresh[id(s)] if link.delayed}
         for slave in ordered:
             if slave.name in breaks:
-                propagate += _link_calls(slave, "state")
+                propagate += _link_calls(slave, "state", fresh[id(slave)])
         for slave in ordered:
-            propagate += _link_calls(slave)
+            propagate += _link_calls(slave, links=fresh[id(slave)])
+            for link in slave.links:
+                if _held(k, slave, link) == "buffer":
+                    slots = holds[(slave.name, link.source.name)]
+                    propagate.append(Call("setReal", slave, inputs=[
+                        (vr, name, slot, (f, o)) for vr, name, slot, f, o in
+                        zip(link.dest_vrs, link.inputs, slots, link.factors, link.offsets)]))
         for slave in ordered:
-            if any(link.delayed for link in slave.links):
-                propagate += _link_calls(slave, "delayed")
+            if any(link.delayed for link in fresh[id(slave)]):
+                propagate += _link_calls(slave, "delayed", fresh[id(slave)])
+        for slave in slaves.values():   # a slow source's values of t_k for a destination due later
+            for link in slave.links:
+                m = link.source.step_multiple
+                if due(link.source) and any(_held(i, slave, link) == "buffer"
+                                            for i in range(k + 1, k + m) if i % slave.step_multiple == 0):
+                    get = Call("getReal", link.source, [Slot(link.source, vr, o)
+                                                        for vr, o in zip(link.source_vrs, link.outputs)])
+                    holds[(slave.name, link.source.name)] = get.slots
+                    propagate.append(get)
     if cosim.coupling == "jacobi-transfer":
         gets, puts = [], []
         for slave in slaves.values():
@@ -1320,7 +1387,9 @@ def _naive(cosim: "CoSimulation", k: int) -> tuple[list, list, list]:
         if not due(slave):
             continue
         if cosim.coupling == "gauss-seidel" and slave.step_multiple == 1:
-            step += _link_calls(slave)
+            # only the outputs of sources that step to t_k + h: a slower source's new outputs are its
+            # values at its next communication point, which nobody may see before that point
+            step += _link_calls(slave, links=[link for link in slave.links if link.source.step_multiple == 1])
         step.append(Call("doStep", slave, multiple=slave.step_multiple))
     if cosim.coupling == "sequential-transfer":
         for conn in cosim.system.connections:
@@ -1339,15 +1408,16 @@ def _link_calls_all(slave: Slave, link: Link) -> tuple[Call, Call]:
     return get, put
 
 
-def _drop_redundant(segments: tuple[list, list, list]) -> None:
+def _drop_redundant(segments: tuple[list, list, list], alias: dict | None = None) -> None:
     """Remove reads of values already read and writes of values an input already holds, in place.
 
     An output's value is known from its last getReal until its FMU steps or an input it depends on
     (ModelStructure) is set; an input holds the value it was last set to. Only the calls of one macro
-    step are considered (nothing is assumed at the start of a step)."""
+    step are considered (nothing is assumed at the start of a step). ``alias`` (shared by the phases of
+    a plan): dropped slot -> the slot holding its value, for the hold buffers a later phase reads."""
     known: dict[tuple[int, int], Slot] = {}
     holds: dict[tuple[int, int], tuple] = {}
-    alias: dict[int, Slot] = {}
+    alias = {} if alias is None else alias
     for seg in segments:
         for call in list(seg):
             sid = id(call.slave)
@@ -1356,7 +1426,7 @@ def _drop_redundant(segments: tuple[list, list, list]) -> None:
                 for slot in call.slots:
                     seen = known.get((sid, slot.vr))
                     if seen is not None:
-                        alias[id(slot)] = seen
+                        alias[slot] = seen   # keyed by the Slot (identity), which the dict keeps alive
                     else:
                         known[(sid, slot.vr)] = slot
                         keep.append(slot)
@@ -1364,7 +1434,7 @@ def _drop_redundant(segments: tuple[list, list, list]) -> None:
             elif call.kind == "setReal":
                 keep = []
                 for vr, name, slot, tr in call.inputs:
-                    slot = alias.get(id(slot), slot)
+                    slot = alias.get(slot, slot)
                     if holds.get((sid, vr)) == (id(slot), tr):
                         continue
                     holds[(sid, vr)] = (id(slot), tr)
@@ -1418,12 +1488,13 @@ def _merge(seg: list) -> bool:
     return False
 
 
-def _drop_unused(segments: tuple[list, list, list]) -> bool:
-    """Remove reads whose values no write uses (a write merged into a later one loses its values to
-    the later write's). True if anything was removed."""
-    used = {id(slot) for seg in segments for call in seg for _, _, slot, _ in call.inputs}
+def _drop_unused(phases: list) -> bool:
+    """Remove reads whose values no write of any phase uses (a write merged into a later one loses its
+    values to the later write's; a hold buffer is read in one phase and written from in a later one).
+    True if anything was removed."""
+    used = {id(slot) for segments in phases for seg in segments for call in seg for _, _, slot, _ in call.inputs}
     changed = False
-    for seg in segments:
+    for seg in (seg for segments in phases for seg in segments):
         for call in list(seg):
             if call.kind == "getReal":
                 keep = [slot for slot in call.slots if id(slot) in used]
@@ -1437,13 +1508,13 @@ def _drop_unused(segments: tuple[list, list, list]) -> bool:
 
 def _plan(cosim: "CoSimulation") -> Schedule:
     period = math.lcm(*(s.step_multiple for s in cosim.slaves.values()))
-    phases = []
+    phases, holds, alias = [], {}, {}
     for k in range(period):
-        segments = _naive(cosim, k)
-        _drop_redundant(segments)
-        while any([_merge(seg) for seg in segments]) or _drop_unused(segments):
-            pass
+        segments = _naive(cosim, k, holds)
+        _drop_redundant(segments, alias)
         phases.append(segments)
+    while any([_merge(seg) for segments in phases for seg in segments]) or _drop_unused(phases):
+        pass
     return Schedule(phases)
 
 
@@ -1463,11 +1534,11 @@ def _untyped(fmu, name: str):
     return _UNTYPED(cast(fmu._functions[name], c_void_p).value)
 
 
-def _bind(phase, cosim: "CoSimulation") -> tuple:
+def _bind(phase, cosim: "CoSimulation", where: dict) -> tuple:
     """Planned calls of one phase -> tuples for ``CoSimulation._execute``: fmpy's ctypes function
     pointers, value-reference and value arrays allocated once (a setReal reads the value arrays of the
-    getReal calls it takes its values from)."""
-    where: dict[int, tuple] = {}
+    getReal calls it takes its values from; ``where``, shared by the phases in order: a hold buffer is
+    the value array of a getReal of an earlier phase)."""
     bound = []
     for seg in phase:
         out = []
