@@ -203,3 +203,12 @@ def test_cli_print_plan_prints_the_documented_calls_and_runs_nothing(fmu_dir, tm
         in proc.stdout
     assert "observers: recorder" in proc.stdout
     assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("coupling", ["jacobi", "gauss-seidel"])
+def test_plan_text_marks_the_inputs_set_from_a_hold_buffer(coupling, fmu_dir):
+    """Controller x3, Damper x2: the Damper is due at t_4 but not at the Controller's communication point
+    t_3, so at t_4 its current comes from the read at t_3 (master/cosim.py, "Multi-rate"), and says so."""
+    held = "current <- Controller.current*1+0 (held from its last communication point)"
+    assert make(fmu_dir, coupling, {"Controller": 3, "Damper": 2}).plan().count(held) == 1
+    assert "held from" not in make(fmu_dir, coupling).plan()

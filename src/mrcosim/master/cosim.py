@@ -1279,6 +1279,7 @@ class Schedule:
                 f"macro steps k with k mod {len(self.phases)} = {k}"
             lines.append(f"{head}: " + ", ".join(f"{n} {kind}" for kind, n in counts.items()))
             n = 0
+            here = {id(slot) for seg in phase for call in seg for slot in call.slots}
             for title, seg in zip(("propagate (t_k)", "step (t_k -> t_k+1)", "transfer (t_k+1)"), phase):
                 if not seg and title.startswith("transfer"):
                     continue
@@ -1287,18 +1288,19 @@ class Schedule:
                     lines.append("    (observers read here, before the step)")
                 for call in seg:
                     n += 1
-                    lines.append(f"    {n:2d}. {_describe(call, cosim)}")
+                    lines.append(f"    {n:2d}. {_describe(call, cosim, here)}")
         return "\n".join(lines)
 
 
-def _describe(call: Call, cosim: "CoSimulation") -> str:
+def _describe(call: Call, cosim: "CoSimulation", here: set = frozenset()) -> str:
+    """One call as text; ``here``: the slots read in this phase (any other is a hold buffer)."""
     name = call.slave.name
     if call.kind == "getReal":
         return f"getReal {name} [" + ", ".join(f"{s.vr} {s.name}" for s in call.slots) + "]"
     if call.kind == "setReal":
         def source(slot, tr):
-            text = f"{slot.slave.name}.{slot.name}"
-            return text if tr is None else f"{text}*{tr[0]:g}+{tr[1]:g}"
+            text = f"{slot.slave.name}.{slot.name}" + ("" if tr is None else f"*{tr[0]:g}+{tr[1]:g}")
+            return text if id(slot) in here else f"{text} (held from its last communication point)"
         return f"setReal {name} [" + ", ".join(f"{vr} {n} <- {source(s, tr)}" for vr, n, s, tr in call.inputs) + "]"
     dt = "libcosim clock" if cosim.coupling == "jacobi-transfer" else f"{call.multiple}*h"
     return f"doStep {name} (step {dt})"
