@@ -13,6 +13,7 @@ the KPIs (through ``converge``, the study's function).
 """
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -154,3 +155,28 @@ def test_multi_rate_kpis_are_within_1_percent_of_the_reference_at_the_controller
     assert row.complete, row.error
     assert row.controller_period == pytest.approx(4 * row.step)
     assert abs(row.relative_error[kpi]) <= TOLERANCE, (case, coupling, kpi, row.relative_error[kpi])
+
+
+@pytest.mark.parametrize("engine", ["master", "compiled"])
+@pytest.mark.parametrize("coupling", ["jacobi", "gauss-seidel"])
+@pytest.mark.parametrize("multiples", [{"Controller": 4}, {"Controller": 3, "Damper": 2}], ids=_rate_id)
+def test_recorded_slow_outputs_are_what_the_other_fmus_see_at_every_sample(fmu_dir, engine, coupling, multiples):
+    """Every output sample, also between the Controller's communication points: the recorded
+    Controller.current is its value at its last communication point (held), and wherever the Damper is due
+    it is the current the Damper has as its input, in both engines. Before, the recorder read a slow FMU
+    as it was, so between its communication points results.csv showed the current of the next one."""
+    from mrcosim.master.run import run
+    scenario = load_scenario(CONTROLLERS, [f"experiment.step={STEP}", f"experiment.output_interval={STEP}",
+                                           "experiment.stop_time=0.06", "experiment.warmup=0.0",
+                                           f'experiment.coupling="{coupling}"', f'experiment.engine="{engine}"',
+                                           *only("fuzzy"),
+                                           *(f"experiment.step_multiples.{c}={m}" for c, m in multiples.items())])
+    scenario = replace(scenario, record=("Controller.current", "Damper.current"))
+    columns = run(scenario, fmu_dir=fmu_dir).runs[0].columns
+    recorded, seen = columns["Controller.current"], columns["Damper.current"]
+    m, m_damper = multiples["Controller"], multiples.get("Damper", 1)
+    k = np.arange(len(recorded))
+    assert np.array_equal(recorded, recorded[m * (k // m)]), np.flatnonzero(recorded != recorded[m * (k // m)])[:8]
+    due = k % m_damper == 0   # a Damper input is set when the Damper is due
+    assert np.array_equal(recorded[due], seen[due]), k[due][recorded[due] != seen[due]][:8]
+    assert len(set(recorded.tolist())) > 0.5 * len(recorded) / m   # guard: the current moves at most periods

@@ -196,7 +196,8 @@ class _Plan(Structure):
                 ("fill_tr", _P), ("fill_factor", _P), ("fill_offset", _P),
                 ("clock", _I32), ("t0", _D), ("h", _D), ("stop", _D), ("t0_ns", _I64), ("h_ns", _I64),
                 ("every", _I64), ("n_obs", _I32), ("n_recorded", _I32), ("n_rec_ops", _I32),
-                ("obs_fmu", _P), ("obs_n", _P), ("obs_vr", _P), ("obs_val", _P), ("obs_vrs", _P), ("sample", _P),
+                ("obs_fmu", _P), ("obs_n", _P), ("obs_vr", _P), ("obs_val", _P), ("obs_every", _P), ("obs_vrs", _P),
+                ("sample", _P),
                 ("n_bounds", _I32), ("bound_at", _P), ("bound_after", _P), ("bound_limit", _P), ("check", _I32),
                 ("capacity", _I64), ("rec_time", _P), ("rec_data", _P)]
 
@@ -274,13 +275,14 @@ class _Flat:
         checked = getattr(recorder, "recorder", None)   # a PlausibleRecorder wraps the run's Recorder
         rec = checked if checked is not None else recorder
         self.recorder = rec
-        self.obs_slaves, o_fmu, o_n, o_vr, o_val, o_vrs = [], [], [], [], [], []
+        self.obs_slaves, o_fmu, o_n, o_vr, o_val, o_vrs, o_every = [], [], [], [], [], [], []
         at = 0
 
-        def read(comp: str, names: list[str]):
+        def read(comp: str, names: list[str], every: int = 1):
             nonlocal at
             slave = cosim.slaves[comp]
             self.obs_slaves.append(slave)
+            o_every.append(every)
             o_fmu.append(index[id(slave)])
             o_n.append(len(names))
             o_vr.append(len(o_vrs))
@@ -288,7 +290,7 @@ class _Flat:
             o_vrs.extend(slave.variable(n, "recorder").valueReference for n in names)
             at += len(names)
         for comp, names in rec._groups:
-            read(comp, names)
+            read(comp, names, cosim.observed_every(comp))   # Recorder.start's rule
         self.n_recorded, self.n_rec_ops = at, len(o_fmu)
         self.bounds, b_at, b_after = [], [], []
         if checked is not None:
@@ -306,6 +308,7 @@ class _Flat:
         self.check = checked is not None
         i32 = lambda xs: np.array(xs or [0], dtype=np.int32)
         self.obs_fmu, self.obs_n, self.obs_vr, self.obs_val = i32(o_fmu), i32(o_n), i32(o_vr), i32(o_val)
+        self.obs_every = i32(o_every)
         self.obs_vrs = np.array(o_vrs or [0], dtype=np.uint32)
         self.sample = np.zeros(max(1, at))
         self.bound_at, self.bound_after = i32(b_at), i32(b_after)
@@ -326,6 +329,7 @@ class _Flat:
             h_ns=clock.h_ns,
             every=rec.every, n_obs=len(self.obs_slaves), n_recorded=self.n_recorded, n_rec_ops=self.n_rec_ops,
             obs_fmu=a(self.obs_fmu), obs_n=a(self.obs_n), obs_vr=a(self.obs_vr), obs_val=a(self.obs_val),
+            obs_every=a(self.obs_every),
             obs_vrs=a(self.obs_vrs), sample=a(self.sample),
             n_bounds=len(self.bounds), bound_at=a(self.bound_at), bound_after=a(self.bound_after),
             bound_limit=a(self.bound_limit), check=int(self.check),

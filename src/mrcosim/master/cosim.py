@@ -83,10 +83,12 @@ fixed-step algorithm does with decimation factors (it transfers a simulator's
 outputs when its step counter reaches its next communication point, which
 ``jacobi-transfer`` reproduces); OMSimulator's weakly coupled system steps
 every FMU at the one system step (``SystemWC::doStep``), so it has no
-per-FMU rate to compare. Observers read an FMU as it is: a recorder
-sampling a slow FMU between its communication points reads its outputs of
-the next one (libcosim's observers do the same); ``converge`` records at the
-controller's samples only.
+per-FMU rate to compare. The recorder reads a slow FMU at its communication
+points only (``observed_every``; between samples too where needed), so a
+sample between two of them shows the values of the last one: what the other
+FMUs see at that time, not the values its doStep computed for the next one.
+Under the transfer couplings it reads an FMU as it is, as libcosim's
+observers do.
 
 Model Exchange FMUs (``interfaces={name: "me"}``; scenario key experiment.interface(s)). Each is a
 ``Fmi2MeInstance``/``Fmi3MeInstance``: the same interface as above, so the plan, the recorder and the
@@ -1233,6 +1235,15 @@ class CoSimulation:
         n = len(names)
         return (*slave.fmu.raw_get((c_uint * n)(*(slave.vr[name] for name in names)), values), slave)
 
+    def observed_every(self, component: str) -> int:
+        """Every how many macro steps an observer reads ``component``: at its communication points under
+        jacobi and gauss-seidel, whose other FMUs see its values held from there (module docstring,
+        Multi-rate), so that a recorded sample between two of them shows what the others see; every
+        step under the transfer couplings, whose observers read an FMU as it is, as libcosim's do."""
+        if self.coupling in ("jacobi", "gauss-seidel"):
+            return self.slaves[component].step_multiple
+        return 1
+
     def get(self, component: str, names: list[str]) -> list[float]:
         slave = self.slaves[component]
         vrs = [slave.variable(n, "recorder").valueReference for n in names]
@@ -1618,6 +1629,7 @@ class Recorder:
         self._data = np.empty((0, len(self.variables)))
         self.count = 0
         self._calls: tuple = ()
+        self._slow: tuple = ()
         self._bound_to: CoSimulation | None = None
 
     def bind(self, cosim: CoSimulation):
@@ -1643,21 +1655,27 @@ class Recorder:
         for comp, names in self._groups:
             n = len(names)
             values = (c_double * n).from_buffer(sample, 8 * offset)
-            calls.append(cosim.reader(comp, names, values))
+            calls.append((*cosim.reader(comp, names, values), cosim.observed_every(comp)))
             offset += n
         self._calls = tuple(calls)
+        # FMUs read between samples too: a slow FMU at its communication points, so that a sample between
+        # two of them holds its values of the last one, as the other FMUs see them
+        self._slow = tuple(c for c in calls if c[3] > 1)
         self._bound_to = cosim
 
     def observe(self, cosim: CoSimulation):
-        if cosim.steps_done % self.every:
+        k = cosim.steps_done
+        if k % self.every:
+            if self._bound_to is cosim:
+                for fn, args, slave, every in self._slow:
+                    if k % every == 0:
+                        self._read(fn, args, slave, cosim)
             return
         if self._bound_to is not cosim:   # not started for this run: start with room to grow
             self.start(cosim, 0)
-        for fn, args, slave in self._calls:
-            mark = slave.logged
-            status = fn(*args)
-            if status > 1:
-                raise _failure(slave, "getReal", status, cosim.time, mark)
+        for fn, args, slave, every in self._calls:
+            if k % every == 0:   # else its values of its last communication point stay in the sample
+                self._read(fn, args, slave, cosim)
         i = self.count
         if i == len(self._time):   # more samples than start() planned for: grow by doubling
             self._time = np.resize(self._time, 2 * i + 1)
@@ -1665,6 +1683,13 @@ class Recorder:
         self._time[i] = cosim.time
         self._data[i] = self._sample
         self.count = i + 1
+
+    @staticmethod
+    def _read(fn, args, slave, cosim: CoSimulation):
+        mark = slave.logged
+        status = fn(*args)
+        if status > 1:
+            raise _failure(slave, "getReal", status, cosim.time, mark)
 
     @property
     def time(self) -> np.ndarray:

@@ -68,6 +68,8 @@ typedef struct {
     int32_t n_obs, n_recorded;      /* ops 0..n_rec_ops-1 are the recorder's; sample[0..n_recorded-1] recorded */
     int32_t n_rec_ops;
     const int32_t *obs_fmu, *obs_n, *obs_vr, *obs_val;
+    const int32_t *obs_every;       /* recorder op i reads when steps_done % obs_every[i] == 0: a slow FMU at its
+                                       communication points only, so samples between hold its values there */
     const uint32_t *obs_vrs;
     double *sample;
     /* bounds: |sample[bound_at]| <= bound_limit, checked after observer op bound_after (-1: after recording) */
@@ -184,10 +186,14 @@ static int check_bounds(const MrcPlan *p, MrcState *s, int32_t after) {
 static int observe(const MrcPlan *p, MrcState *s) {
     int32_t i, j;
     double *row;
-    if (s->steps_done % p->every)
+    if (s->steps_done % p->every) {
+        for (i = 0; i < p->n_rec_ops; i++)
+            if (p->obs_every[i] > 1 && s->steps_done % p->obs_every[i] == 0 && observe_op(p, s, i, AT_RECORD))
+                return 1;
         return 0;
+    }
     for (i = 0; i < p->n_rec_ops; i++)
-        if (observe_op(p, s, i, AT_RECORD))
+        if (s->steps_done % p->obs_every[i] == 0 && observe_op(p, s, i, AT_RECORD))
             return 1;
     if (s->count >= p->capacity)   /* the caller allocates room for every sample of its steps */
         return fail(s, MRC_FULL, AT_RECORD, 0, 0, 0, 0.0);
