@@ -321,3 +321,21 @@ def test_temp_dir_env_sets_tmpdir_inside_and_restores_it_also_after_an_error(mon
         assert os.environ["TMPDIR"] == str(tmp_path)
         raise RuntimeError("inside")
     assert os.environ.get("TMPDIR") == before
+
+
+def test_an_engine_an_ssp_run_cannot_have_is_refused_naming_the_scenario_not_none(exported_ssp):
+    """An .ssp archive has no scenario file: the one-line error names its scenario (it said 'None:')."""
+    from mrcosim.master.bindings import open_ssp
+    from mrcosim.master.run import run
+    from mrcosim.master.scenario import load_scenario
+    from mrcosim.master.cosim import ConfigurationError
+    data, fmus, extracted = open_ssp(exported_ssp)
+    try:
+        scenario = load_scenario(data, ['experiment.engine="container"', 'experiment.coupling="jacobi-transfer"'],
+                                 origin=str(exported_ssp))
+        with pytest.raises(ConfigurationError) as info:
+            run(scenario, fmu_dir=fmus)
+    finally:
+        shutil.rmtree(extracted, ignore_errors=True)
+    message = str(info.value)
+    assert not message.startswith("None") and "experiment.engine" in message and scenario.name in message, message

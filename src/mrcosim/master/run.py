@@ -269,7 +269,8 @@ def prepare(scenario: Scenario, fmu_dir=None):
                 try:
                     cosim = ContainerRun(cosim, record)
                 except ConfigurationError as exc:
-                    raise ConfigurationError(f"{scenario.path}: experiment.engine: {exc}") from None
+                    where = scenario.path if scenario.path is not None else f"scenario '{scenario.name}'"   # an .ssp
+                    raise ConfigurationError(f"{where}: experiment.engine: {exc}") from None
             recorder = Recorder(record, exp.record_every)
             if exp.check_plausibility:
                 recorder = checked_recorder(recorder)   # divergence detection: master/plausibility.py
