@@ -388,11 +388,11 @@ def test_controller_at_base_rate_changes_every_step(fuzzy_rates):
 def test_controller_with_step_multiple_2_holds_its_output_over_two_steps(fuzzy_rates):
     """A controller stepped every 2 macro steps communicates at t_0, t_2, ...: its output holds between.
 
-    The recorder reads the FMU as it is: after its doStep at t_0 the Controller outputs its value of t_2
-    (the current computed from the inputs of t_0), so from t_1 on the recorded current comes in equal
-    pairs (t_1, t_2), (t_3, t_4), ... Before its first step: the law at rest."""
+    The recorder reads a slow FMU at its communication points only (master/cosim.py, "Multi-rate"): at
+    t_0 and t_1 its output of t_0 (the law at rest), at t_2 and t_3 the current its doStep over [t_0, t_2]
+    computed, ..., so the recorded current comes in equal pairs (t_0, t_1), (t_2, t_3), ..."""
     _, multi = fuzzy_rates
-    c = multi["Controller.current"][1:]
+    c = multi["Controller.current"]
     pairs = c[: c.size - c.size % 2].reshape(-1, 2)
     np.testing.assert_array_equal(pairs[:, 0], pairs[:, 1])
     assert np.count_nonzero(np.diff(pairs[:, 0])) > 0.9 * (len(pairs) - 1)   # and it does update
@@ -402,13 +402,15 @@ def test_damper_input_is_the_controller_output_at_the_controllers_last_communica
     """Base rate: the Damper's current is the Controller's at every step. Step multiple 2: at t_k it is the
     Controller's output of t_(k - k mod 2), held (module docstring of master/cosim.py, "Multi-rate"), so the
     current computed over [t_0, t_2] reaches the Damper at t_2: one controller period of delay, as in
-    ``mrcosim.reference``; never the value of t_k+1 at t_k."""
+    ``mrcosim.reference``; and the recorded Controller.current, read at its communication points, is
+    exactly what the Damper has at every sample."""
     base, multi = fuzzy_rates
     np.testing.assert_array_equal(base["Damper.current"], base["Controller.current"])
     k = np.arange(multi["Damper.current"].size)
     np.testing.assert_array_equal(multi["Damper.current"], multi["Controller.current"][k - k % 2])
-    odd = k[1::2]
-    assert np.count_nonzero(multi["Damper.current"][odd] != multi["Controller.current"][odd]) > 0.9 * odd.size
+    np.testing.assert_array_equal(multi["Damper.current"], multi["Controller.current"])
+    even = k[2::2]
+    assert np.count_nonzero(multi["Damper.current"][even] != multi["Damper.current"][even - 1]) > 0.9 * even.size
 
 
 def test_multi_rate_run_differs_from_the_base_rate_run(fuzzy_rates):

@@ -150,6 +150,10 @@ class ContainerRun:
         return (*slave.fmu.raw_get((c_uint * n)(*(slave.vr[f"{component}.{name}"] for name in names)), values),
                 slave)
 
+    def observed_every(self, component: str) -> int:
+        """Every macro step (``CoSimulation.observed_every``): the container engine is single-rate."""
+        return 1
+
     def get(self, component: str, names: list[str]) -> list[float]:
         slave = self.container
         vrs = [slave.vr[f"{component}.{n}"] for n in names]
