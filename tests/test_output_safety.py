@@ -353,9 +353,10 @@ def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_work
     written, the others marked, no worker process left."""
     from process_harness import interrupt_when, no_process_left
     out = tmp_path / "out"
-    seeds = "experiment.seeds=[" + ", ".join(str(s) for s in range(2, 12)) + "]"   # 30 runs of about 0.5 s
-    # SIGINT 4 s after both workers are up: some of the 30 runs (8-10 s on two workers) have finished
-    # the Python master's pace (about 0.5 s a run): the compiled engine finishes all 30 before the SIGINT
+    seeds = "experiment.seeds=[" + ", ".join(str(s) for s in range(2, 32)) + "]"   # 90 runs of about 0.25 s
+    # SIGINT 4 s after both workers are up: some of the 90 runs (about 12 s on two idle workers at the
+    # Python master's pace) have finished, not all (30 runs did finish within the 4 s once a run's set-up
+    # got cheaper, issue 17); the compiled engine would finish them all before the SIGINT
     proc, children, err = interrupt_when(["run", SCENARIOS / "paper-table4.toml", "--jobs", "2", "--fmu-dir",
                                           native_fmu_dir, "--out", out, "--set", seeds, "--engine", "master"],
                                          lambda c: len(c) >= 2, settle=4.0)
@@ -365,13 +366,35 @@ def test_ctrl_c_during_run_on_two_workers_keeps_finished_runs_and_leaves_no_work
     summary = json.loads((out / "summary.json").read_text())
     assert summary["interrupted"] is True and summary["complete"] is False
     runs = {f"{c['name']}-seed{r['seed']}": r for c in summary["cases"] for r in c["seeds"]}
-    assert len(runs) == 30
+    assert len(runs) == 90
     done = sorted(label for label, r in runs.items() if r["complete"])
-    assert done and len(done) < 30
+    assert done and len(done) < 90
     assert all(r["error"] for r in runs.values() if not r["complete"])   # marked, not silently missing
     for label in done:   # a finished run is written in full
         assert read_csv(out / label / "results.csv")["time"].size == 10001, label
     assert no_process_left(children)
+
+
+def test_a_ctrl_c_while_a_parallel_run_writes_is_a_request_and_what_was_computed_is_written(
+        native_fmu_dir, tmp_path, monkeypatch):
+    """`mrcosim run --jobs 2`'s writing, like the in-process run's, is inside ``interruptible``: a first
+    SIGINT while it writes only asks to stop, so nothing computed is lost (before, the KeyboardInterrupt
+    landed inside write_results and the CLI wrote nothing)."""
+    from mrcosim.master.scenario import load_scenario
+    from mrcosim.sweep.runs import run_parallel
+    write = results.write_results
+
+    def interrupted_while_writing(result, out, plots=False):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)   # the handler runs here
+        return write(result, out, plots)
+    monkeypatch.setattr(results, "write_results", interrupted_while_writing)
+    out = tmp_path / "out"
+    result = run_parallel(load_scenario(BUMP, ["experiment.stop_time=0.01"]), jobs=2, fmu_dir=native_fmu_dir,
+                          out=out)
+    assert result.complete and not result.interrupted
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["complete"] is True and len(summary["cases"]) == len(BUMP_CASES)
 
 
 def test_an_fmu_error_caused_by_a_second_ctrl_c_is_an_interruption_not_an_fmu_failure(fmu_dir, monkeypatch):

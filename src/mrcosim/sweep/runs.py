@@ -42,7 +42,7 @@ def run_parallel(scenario, *, jobs: int | None = None, scheduler: str | None = N
     raises ``RunInterrupted`` with the finished runs (written to ``out``) and the unfinished ones
     marked incomplete, empty; a disk error is ``OutputError`` carrying the Result."""
     from ..master.results import OutputError, check_output, output_lock, write_results
-    from ..master.run import RunInterrupted
+    from ..master.run import RunInterrupted, interruptible
     if out is not None:
         check_output(Path(out))
     _, plans = prepare(scenario, fmu_dir)           # every input checked before anything runs
@@ -67,11 +67,15 @@ def run_parallel(scenario, *, jobs: int | None = None, scheduler: str | None = N
                 bar.close()
         result = _result(scenario, plans, results, interrupted)
         if out is not None and results:   # interrupted before any run ended: nothing replaces the old
-            try:
-                write_results(result, Path(out), plots)
-            except OutputError as exc:
-                exc.result = result   # a full disk loses the files, not what was computed
-                raise
+            # a Ctrl-C while writing is only a request, as in master.run.run (whose writing is inside its
+            # ``interruptible``): what was computed is written (before, it landed in write_results and the
+            # CLI wrote nothing); a second Ctrl-C still stops at once
+            with interruptible():
+                try:
+                    write_results(result, Path(out), plots)
+                except OutputError as exc:
+                    exc.result = result   # a full disk loses the files, not what was computed
+                    raise
     if interrupted:
         raise RunInterrupted(result)
     return result
