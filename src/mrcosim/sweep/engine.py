@@ -48,8 +48,8 @@ import uuid
 from typing import Callable, Iterable
 
 from ..archive import scratch_dir, temp_dir_env
-from .point import (STATUS_FAILED, STATUS_LOST, Bundle, PointTask, check_result, release_worker_folders,
-                    reuse_worker_folders, run_point)
+from .point import (STATUS_FAILED, STATUS_LOST, Bundle, PointTask, check_result, error_line,
+                    release_worker_folders, reuse_worker_folders, run_point)
 
 WORKER_CONFIG = {"distributed.worker.profile.enabled": False, "distributed.admin.system-monitor.interval": "2s"}
 """Dask settings for the LocalCluster's workers; for a cluster's own workers, set them in their
@@ -302,19 +302,15 @@ def _outcome(future, task: PointTask, bundle: Bundle, expected: dict) -> dict:
         try:
             result = future.result()
         except Exception as exc:   # noqa: BLE001 - a result that cannot even be read is the worker's failure
-            return {"key": task.key, "kpis": {}, "status": STATUS_FAILED, "wall_time": 0.0,
-                    "error": f"rejected the worker's result: unreadable: {type(exc).__name__}: "
-                             + " ".join(str(exc).split())}
+            return _failure(task, "rejected", f"unreadable: {error_line(exc)}")
         return check_result(task, bundle, result, expected_kpis(task, expected))
     exc = future.exception()
-    lost = isinstance(exc, KilledWorker)
-    what = "the engine could not run the point" if lost else "the point raised"
-    return {"key": task.key, "kpis": {}, "status": STATUS_LOST if lost else STATUS_FAILED, "wall_time": 0.0,
-            "error": f"{what}: {type(exc).__name__}: " + " ".join(str(exc).split())}
+    return _failure(task, "lost" if isinstance(exc, KilledWorker) else "raised", error_line(exc))
 
 
 def _failure(task: PointTask, kind: str, reason: str) -> dict:
-    """The result of a point the local pool could not get a result for: ``kind`` is local.LocalPool's."""
+    """The result of a point no checked result came back for, on either engine: ``kind`` is "raised",
+    "rejected" or "lost" (local.LocalPool's outcomes, and what ``_outcome`` makes of Dask's)."""
     what = {"raised": "the point raised", "rejected": "rejected the worker's result",
             "lost": "the engine could not run the point"}[kind]
     return {"key": task.key, "kpis": {}, "status": STATUS_LOST if kind == "lost" else STATUS_FAILED,

@@ -40,6 +40,8 @@ import pickle
 import signal
 from collections import deque
 
+from .point import error_line
+
 ALLOWED_FAILURES = 3
 """Deaths of the workers running a point before it is lost: Dask's ``allowed-failures`` default."""
 STOP_GRACE_S = 5.0
@@ -76,7 +78,7 @@ def _worker(conn, scratch: str, imports: tuple[str, ...]) -> None:
             importlib.import_module(name)
     except Exception as exc:   # noqa: BLE001 - a broken install: said once, in one line, instead of each point
         with contextlib.suppress(OSError):
-            conn.send_bytes(pickle.dumps(("broken", -1, f"{type(exc).__name__}: " + " ".join(str(exc).split()))))
+            conn.send_bytes(pickle.dumps(("broken", -1, error_line(exc))))
         release_worker_folders()
         return
     bundles = {}
@@ -96,7 +98,7 @@ def _worker(conn, scratch: str, imports: tuple[str, ...]) -> None:
                 reply = ("result", ident, function(task, bundles[digest]))
                 data = pickle.dumps(reply, protocol=pickle.HIGHEST_PROTOCOL)
             except Exception as exc:   # noqa: BLE001 - the point's failure, reported in one line
-                data = pickle.dumps(("raised", ident, f"{type(exc).__name__}: " + " ".join(str(exc).split())))
+                data = pickle.dumps(("raised", ident, error_line(exc)))
             try:
                 conn.send_bytes(data)
             except OSError:   # the parent went while the point ran (kill -9): nobody to answer
@@ -237,7 +239,7 @@ class LocalPool:
         try:
             reply = _plain(data)
         except Exception as exc:   # noqa: BLE001 - whatever the bytes are, they are not a result
-            return "rejected", f"unreadable: {type(exc).__name__}: " + " ".join(str(exc).split())
+            return "rejected", f"unreadable: {error_line(exc)}"
         if isinstance(reply, tuple) and len(reply) == 3 and reply[0] == "broken" and isinstance(reply[2], str):
             return "broken", reply[2]
         if not (isinstance(reply, tuple) and len(reply) == 3 and reply[0] in ("result", "raised")

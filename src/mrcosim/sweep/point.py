@@ -271,7 +271,7 @@ def run_point(task: PointTask, bundle: Bundle) -> dict:
     except (ConfigurationError, ScenarioError, BundleError) as exc:
         out["error"] = _one_line(exc)
     except Exception as exc:   # noqa: BLE001 - a bug or an unforeseen input: the point's failure, one line
-        out["error"] = f"{type(exc).__name__}: {_one_line(exc)}"
+        out["error"] = error_line(exc)
     else:
         r = result.runs[0]
         out["kpis"] = {k: float(v) for k, v in r.kpis.items()}
@@ -369,3 +369,8 @@ def _short(value, limit: int = 40) -> str:
 
 def _one_line(message) -> str:
     return " ".join(str(message).split())
+
+
+def error_line(exc: BaseException) -> str:
+    """An unexpected exception as one line: its type and its message with the white space folded."""
+    return f"{type(exc).__name__}: {_one_line(exc)}"
