@@ -210,7 +210,7 @@ from . import unpacked
 from .fmpyload import fast, model_description   # fmpy's function table once per class, descriptions once per content
 from ..physics.limits import INT32_MAX, INT32_MIN
 from ..spec import COMPONENTS, SELECTOR_TYPE, codes_text, selector_code
-from .clock import CLOCKS, Clock, default_clock
+from .clock import Clock, default_clock
 from .me import MeError, MeSolver, MeSystem, Transfer, transfer_order
 from .ssp import SystemStructure
 
@@ -909,11 +909,13 @@ class CoSimulation:
             raise ConfigurationError(f"coupling must be one of {', '.join(COUPLINGS)}, got {coupling!r}")
         if not (isinstance(step, (int, float)) and step > 0 and math.isfinite(step)):
             raise ConfigurationError(f"communication step must be > 0 s, got {step!r}")
-        if clock is not None and clock not in CLOCKS:
-            raise ConfigurationError(f"clock must be one of {', '.join(CLOCKS)}, got {clock!r}")
         self.system, self.step_size, self.coupling = system, float(step), coupling
         self.start_time, self.stop_time = float(start_time), stop_time
-        self.clock = Clock(clock or default_clock(coupling), self.start_time, self.step_size, stop_time)
+        try:   # Clock checks the name (one list of clocks, one message)
+            self.clock = Clock(default_clock(coupling) if clock is None else clock, self.start_time,
+                               self.step_size, stop_time)
+        except ValueError as exc:
+            raise ConfigurationError(str(exc)) from None
         self.parameters = parameters
         self.warnings: list[str] = []
         multiples = dict(step_multiples or {})
